@@ -1,0 +1,42 @@
+"""cloth_warp: mass-spring cloth simulation on NVIDIA Warp, on CPU and CUDA, with USD output.
+
+``import cloth_warp`` is light: Warp initialises on first use, and USD (``pxr``) is imported only by the
+functions that write or read USD files.
+"""
+
+__version__ = "0.1.0"
+
+from .builder import ModelBuilder, read_usd_mesh
+from .errors import ClothWarpError, SceneError, SimulationError, StabilityError
+from .model import Control, Model, State
+from .scene import Box, Cloth, Plane, Scene, Simulation, Sphere, Springs, demo_scene, load_scene
+from .simulator import Simulator, resolve_device
+from .stability import StabilityReport, analyze
+from .usd import UsdWriter, simulate_to_usd
+
+__all__ = [
+    "Box",
+    "ClothWarpError",
+    "Cloth",
+    "Control",
+    "Model",
+    "ModelBuilder",
+    "Plane",
+    "Scene",
+    "SceneError",
+    "Simulation",
+    "SimulationError",
+    "Simulator",
+    "Sphere",
+    "Springs",
+    "StabilityError",
+    "StabilityReport",
+    "State",
+    "UsdWriter",
+    "analyze",
+    "demo_scene",
+    "load_scene",
+    "read_usd_mesh",
+    "resolve_device",
+    "simulate_to_usd",
+]

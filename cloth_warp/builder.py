@@ -1,0 +1,295 @@
+"""Topology in numpy: grids and triangle meshes become particles and springs, then a :class:`Model`.
+
+The builder is plain numpy; :meth:`ModelBuilder.finalize` moves everything onto a Warp device once. A
+grid cloth gets structural springs between neighbours, shear springs along both diagonals of every cell
+and bend springs between particles two apart (the spring set of Warp's own cloth benchmark). A triangle
+mesh gets structural springs along its edges and a bend spring across every interior edge, joining the
+two vertices opposite it. ``worlds`` copies of everything can be built at once (a batch); copies share
+no particle, spring or collider.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import SceneError
+from .scene import Cloth, Plane, Scene, Sphere
+
+STRETCH, SHEAR, BEND = 0, 1, 2
+SPRING_KINDS = ("stretch", "shear", "bend")
+
+
+# ----------------------------------------------------------------------------------------------------
+# Grids.
+
+
+def grid_vertices(resolution, size, center, orientation: str) -> np.ndarray:
+    """Particle positions [m] of a grid, shape (n0 * n1, 3); particle ``(i, j)`` has index ``j * n0 + i``."""
+    n0, n1 = resolution
+    u = (np.arange(n0) / (n0 - 1) - 0.5) * size[0]
+    v = (np.arange(n1) / (n1 - 1) - 0.5) * size[1]
+    uu, vv = np.meshgrid(u, v)  # shape (n1, n0): row j, column i
+    pos = np.zeros((n1, n0, 3))
+    pos[..., 0] = uu
+    if orientation == "xz":
+        pos[..., 2] = vv
+    else:
+        pos[..., 1] = vv
+    return (pos + np.asarray(center, dtype=np.float64)).reshape(-1, 3)
+
+
+def grid_triangles(resolution, orientation: str) -> np.ndarray:
+    """Two triangles a cell, wound so that the normal is +y for ``xz`` and +z for ``xy``."""
+    n0, n1 = resolution
+    i, j = np.meshgrid(np.arange(n0 - 1), np.arange(n1 - 1))
+    a = (j * n0 + i).ravel()
+    b, c, d = a + 1, a + 1 + n0, a + n0  # (i+1, j), (i+1, j+1), (i, j+1)
+    if orientation == "xz":
+        tris = np.concatenate([np.stack([a, c, b], 1), np.stack([a, d, c], 1)])
+    else:
+        tris = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
+    return tris.astype(np.int32)
+
+
+def grid_springs(resolution) -> tuple[np.ndarray, np.ndarray]:
+    """Spring index pairs, shape (s, 2), and their kind (STRETCH, SHEAR, BEND), shape (s,)."""
+    n0, n1 = resolution
+    idx = np.arange(n0 * n1).reshape(n1, n0)
+    pairs, kinds = [], []
+
+    def add(p, q, kind):
+        pairs.append(np.stack([p.ravel(), q.ravel()], 1))
+        kinds.append(np.full(p.size, kind, np.int32))
+
+    add(idx[:, :-1], idx[:, 1:], STRETCH)
+    add(idx[:-1, :], idx[1:, :], STRETCH)
+    add(idx[:-1, :-1], idx[1:, 1:], SHEAR)
+    add(idx[:-1, 1:], idx[1:, :-1], SHEAR)
+    add(idx[:, :-2], idx[:, 2:], BEND)
+    add(idx[:-2, :], idx[2:, :], BEND)
+    return np.concatenate(pairs).astype(np.int32), np.concatenate(kinds)
+
+
+def grid_pins(resolution, pin) -> np.ndarray:
+    """Indices of the pinned particles of a grid."""
+    n0, n1 = resolution
+    if isinstance(pin, str):
+        ij = {
+            "none": [],
+            "corners": [(0, 0), (n0 - 1, 0), (0, n1 - 1), (n0 - 1, n1 - 1)],
+            "top-corners": [(0, n1 - 1), (n0 - 1, n1 - 1)],
+            "top-edge": [(i, n1 - 1) for i in range(n0)],
+        }[pin]
+    else:
+        ij = pin
+    return np.unique(np.array([j * n0 + i for i, j in ij], dtype=np.int64))
+
+
+# ----------------------------------------------------------------------------------------------------
+# Triangle meshes.
+
+
+def mesh_springs(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Structural springs along the edges and bend springs across interior edges of a triangle mesh."""
+    faces = np.asarray(faces, dtype=np.int64)
+    # Each triangle's three edges, with the vertex opposite each.
+    edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    opposite = np.concatenate([faces[:, 2], faces[:, 0], faces[:, 1]])
+    key = np.sort(edges, axis=1)
+    order = np.lexsort((key[:, 1], key[:, 0]))
+    key, opposite = key[order], opposite[order]
+    first = np.ones(len(key), bool)
+    first[1:] = np.any(key[1:] != key[:-1], axis=1)
+    structural = key[first]
+    # An interior edge appears twice in a row after sorting: its two opposite vertices make a bend spring.
+    twin = ~first
+    bend = np.stack([opposite[np.flatnonzero(twin) - 1], opposite[twin]], 1)
+    bend = bend[bend[:, 0] != bend[:, 1]]
+    pairs = np.concatenate([structural, bend]).astype(np.int32)
+    kinds = np.concatenate([np.full(len(structural), STRETCH, np.int32), np.full(len(bend), BEND, np.int32)])
+    return pairs, kinds
+
+
+def mesh_masses(vertices: np.ndarray, faces: np.ndarray, total: float) -> np.ndarray:
+    """Lumped masses [kg]: each triangle's area share goes a third to each of its vertices."""
+    v = vertices
+    area = 0.5 * np.linalg.norm(np.cross(v[faces[:, 1]] - v[faces[:, 0]], v[faces[:, 2]] - v[faces[:, 0]]), axis=1)
+    lumped = np.zeros(len(v))
+    for k in range(3):
+        np.add.at(lumped, faces[:, k], area / 3.0)
+    if np.any(lumped <= 0.0):
+        raise SceneError("faces", f"vertex {int(np.flatnonzero(lumped <= 0)[0])} belongs to no triangle")
+    return lumped * (total / lumped.sum())
+
+
+def read_usd_mesh(path: str, prim_path: str | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices (in world space) and triangles of a ``UsdGeom.Mesh`` in a USD file.
+
+    Polygons are split into fans of triangles. Raises :class:`SceneError` when the file cannot be opened,
+    holds no mesh, or has faces of fewer than three vertices.
+    """
+    from pxr import Tf, Usd, UsdGeom
+
+    try:
+        stage = Usd.Stage.Open(path)
+    except Tf.ErrorException:
+        stage = None
+    if stage is None:
+        raise SceneError("mesh", f"cannot open USD file {path!r}")
+    if prim_path is not None:
+        prim = stage.GetPrimAtPath(prim_path) if prim_path.startswith("/") else None
+        if prim is None or not prim.IsValid() or not prim.IsA(UsdGeom.Mesh):
+            raise SceneError("prim", f"{prim_path!r} is not a UsdGeom.Mesh in {path!r}")
+    else:
+        prim = next((p for p in stage.Traverse() if p.IsA(UsdGeom.Mesh)), None)
+        if prim is None:
+            raise SceneError("mesh", f"{path!r} contains no UsdGeom.Mesh")
+    mesh = UsdGeom.Mesh(prim)
+    points = np.asarray(mesh.GetPointsAttr().Get() or [], dtype=np.float64).reshape(-1, 3)
+    counts = np.asarray(mesh.GetFaceVertexCountsAttr().Get() or [], dtype=np.int64)
+    indices = np.asarray(mesh.GetFaceVertexIndicesAttr().Get() or [], dtype=np.int64)
+    if len(points) < 3 or len(counts) == 0:
+        raise SceneError("mesh", f"mesh {prim.GetPath()} in {path!r} has no faces")
+    if np.any(counts < 3):
+        bad = int(np.flatnonzero(counts < 3)[0])
+        raise SceneError("mesh", f"face {bad} of {prim.GetPath()} has {counts[bad]} vertices and cannot be triangulated")
+    if counts.sum() != len(indices) or indices.min() < 0 or indices.max() >= len(points):
+        raise SceneError("mesh", f"mesh {prim.GetPath()} in {path!r} has inconsistent face indices")
+    xform = np.array(UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(Usd.TimeCode.Default()))
+    points = points @ xform[:3, :3] + xform[3, :3]
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    tris = [
+        np.stack([indices[s + np.zeros(c - 2, np.int64)], indices[s + 1 + np.arange(c - 2)], indices[s + 2 + np.arange(c - 2)]], 1)
+        for s, c in zip(starts, counts)
+    ]
+    return points, np.concatenate(tris)
+
+
+# ----------------------------------------------------------------------------------------------------
+# The builder.
+
+
+@dataclass
+class ClothInfo:
+    """Where one cloth lives in the model's flat arrays (of world 0; world w adds w * particles_per_world)."""
+
+    name: str
+    particle_start: int
+    particle_count: int
+    triangles: np.ndarray
+    """Triangle vertex indices local to the cloth, shape (t, 3), int32."""
+    resolution: tuple[int, int] | None
+    """Grid resolution, or None for a mesh."""
+    material_start: int
+    """Index of this cloth's stretch material; shear and bend follow."""
+
+
+class ModelBuilder:
+    """Accumulates cloths and colliders in numpy, then :meth:`finalize` makes a :class:`Model`."""
+
+    def __init__(self):
+        self.positions: list[np.ndarray] = []
+        self.velocities: list[np.ndarray] = []
+        self.masses: list[np.ndarray] = []
+        self.radii: list[np.ndarray] = []
+        self.springs: list[np.ndarray] = []
+        self.spring_material: list[np.ndarray] = []
+        self.material_ke: list[float] = []
+        self.material_kd: list[float] = []
+        self.cloths: list[ClothInfo] = []
+        self.spheres: list[Sphere] = []
+        self.planes: list[Plane] = []
+        self.box = None
+        self.particle_count = 0
+
+    def add_cloth(self, cloth: Cloth, *, base_dir: str = ".") -> ClothInfo:
+        """Adds a grid or mesh cloth and returns where it lives."""
+        if cloth.is_grid:
+            x = grid_vertices(cloth.resolution, cloth.size, cloth.center, cloth.orientation)
+            tris = grid_triangles(cloth.resolution, cloth.orientation)
+            pairs, kinds = grid_springs(cloth.resolution)
+            mass = np.full(len(x), cloth.mass / len(x))
+            pinned = grid_pins(cloth.resolution, cloth.pin)
+            resolution = cloth.resolution
+        else:
+            if cloth.vertices is not None:
+                x, tris = cloth.vertices, cloth.faces
+            else:
+                path = cloth.mesh if os.path.isabs(cloth.mesh) else os.path.join(base_dir, cloth.mesh)
+                from .scene import _check_mesh_arrays
+
+                try:
+                    x, tris = _check_mesh_arrays(*read_usd_mesh(path, cloth.prim))
+                except SceneError as err:
+                    raise err if err.field in ("mesh", "prim") else SceneError("mesh", f"{path!r}: {err}") from None
+            if isinstance(cloth.pin, str) and cloth.pin != "none":
+                raise SceneError("pin", f"{cloth.pin!r} applies to grid cloths; give vertex indices for a mesh")
+            pinned = np.array([p[0] for p in cloth.pin] if not isinstance(cloth.pin, str) else [], dtype=np.int64)
+            if len(pinned) and pinned.max() >= len(x):
+                raise SceneError("pin", f"vertex {int(pinned.max())} is out of range (mesh has {len(x)})")
+            pairs, kinds = mesh_springs(tris)
+            mass = mesh_masses(x, tris, cloth.mass)
+            tris = np.asarray(tris, np.int32)
+            resolution = None
+
+        inv_mass = 1.0 / mass
+        inv_mass[pinned] = 0.0
+        start = self.particle_count
+        material_start = len(self.material_ke)
+        for params in (cloth.stretch, cloth.shear, cloth.bend):
+            self.material_ke.append(params.ke)
+            self.material_kd.append(params.kd)
+        velocity = np.tile(np.asarray(cloth.velocity, np.float64), (len(x), 1))
+        velocity[pinned] = 0.0
+        self.positions.append(np.asarray(x, np.float64))
+        self.velocities.append(velocity)
+        self.masses.append(inv_mass)
+        self.radii.append(np.full(len(x), cloth.thickness))
+        self.springs.append(pairs.astype(np.int64) + start)
+        self.spring_material.append(kinds + material_start)
+        info = ClothInfo(cloth.name, start, len(x), tris, resolution, material_start)
+        self.cloths.append(info)
+        self.particle_count += len(x)
+        return info
+
+    def add_sphere(self, sphere: Sphere):
+        self.spheres.append(sphere)
+
+    def add_plane(self, plane: Plane):
+        if self.box is not None:
+            raise ValueError("add planes before the box: its six walls come last")
+        self.planes.append(plane)
+
+    def add_box(self, box):
+        """Adds the six inward-facing walls of ``box`` (at most one box)."""
+        if self.box is not None:
+            raise ValueError("a model holds at most one box")
+        self.planes.extend(box.planes())
+        self.box = box
+
+    @classmethod
+    def from_scene(cls, scene: Scene) -> ModelBuilder:
+        builder = cls()
+        for i, cloth in enumerate(scene.cloths):
+            try:
+                builder.add_cloth(cloth, base_dir=scene.base_dir)
+            except SceneError as err:
+                raise err.under(f"cloth[{i}]") from None
+        for sphere in scene.spheres:
+            builder.add_sphere(sphere)
+        for plane in scene.planes:
+            builder.add_plane(plane)
+        if scene.box is not None:
+            builder.add_box(scene.box)
+        return builder
+
+    def finalize(self, device=None, *, worlds: int = 1):
+        """Moves the topology onto ``device`` as a :class:`~cloth_warp.model.Model` of ``worlds`` copies."""
+        from .model import Model
+
+        if self.particle_count == 0:
+            raise SceneError("cloth", "the model has no particles")
+        return Model(self, device=device, worlds=worlds)

@@ -1,0 +1,163 @@
+"""Model (static topology and parameters on a device), State (what changes each substep) and Control
+(per-frame inputs: gravity, drag, collider poses and coefficients).
+
+A model holds ``world_count`` copies of one scene in flat arrays: world ``w`` owns particles
+``[w * particles_per_world, (w + 1) * particles_per_world)``, the springs, materials, spheres and planes
+in the same blocks. Parameters that users tune live in small device arrays (materials, gravity, colliders),
+so changing them is a copy of a few numbers: no rebuild, no recompilation, and a captured CUDA graph
+stays valid because the arrays keep their addresses.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+from .builder import SPRING_KINDS, ClothInfo, ModelBuilder
+
+
+def _tile(a: np.ndarray, worlds: int, offset: int = 0) -> np.ndarray:
+    """Repeats ``a`` once per world, adding ``w * offset`` to copy ``w``."""
+    reps = np.concatenate([a + w * offset for w in range(worlds)]) if offset else np.concatenate([a] * worlds)
+    return reps
+
+
+class Model:
+    """Static description of the simulated system on one device.
+
+    Attributes:
+        particle_inv_mass: inverse particle masses [1/kg], shape (particle_count,), float; 0 = pinned.
+        particle_sqrt_inv_mass: square roots of ``particle_inv_mass``, for the stability estimate.
+        particle_radius: collision thickness [m], shape (particle_count,), float.
+        particle_world: world index of each particle, shape (particle_count,), int.
+        spring_indices: particle pairs, shape (spring_count,), vec2i.
+        spring_rest_length: rest lengths [m], shape (spring_count,), float.
+        spring_material: index into ``material_ke``/``material_kd``, shape (spring_count,), int.
+        material_ke: stiffness [N/m] per (world, cloth, kind), shape (material_count,), float.
+        material_kd: damping [N s/m] per (world, cloth, kind), shape (material_count,), float.
+    """
+
+    def __init__(self, builder: ModelBuilder, *, device=None, worlds: int = 1):
+        if worlds < 1:
+            raise ValueError(f"worlds must be >= 1, got {worlds}")
+        self.device = wp.get_device(device)
+        self.world_count = worlds
+        self.particles_per_world = builder.particle_count
+        self.particle_count = builder.particle_count * worlds
+        self.cloths: list[ClothInfo] = list(builder.cloths)
+        self.spheres = list(builder.spheres)
+        self.planes = list(builder.planes)
+        self.box = builder.box
+        self.spheres_per_world = len(builder.spheres)
+        self.planes_per_world = len(builder.planes)
+
+        q = np.concatenate(builder.positions)
+        springs = np.concatenate(builder.springs) if builder.springs else np.zeros((0, 2), np.int64)
+        rest = np.linalg.norm(q[springs[:, 0]] - q[springs[:, 1]], axis=1)
+        materials = np.concatenate(builder.spring_material)
+        self.materials_per_world = len(builder.material_ke)
+        self.springs_per_world = len(springs)
+        self.spring_count = len(springs) * worlds
+
+        inv_mass = np.concatenate(builder.masses)
+        self.initial_q = _tile(q, worlds).astype(np.float32)
+        self.initial_velocity = _tile(np.concatenate(builder.velocities), worlds).astype(np.float32)
+        self.inv_mass_host = _tile(inv_mass, worlds).astype(np.float32)
+        self.material_ke_host = np.tile(np.asarray(builder.material_ke, np.float32), worlds)
+        self.material_kd_host = np.tile(np.asarray(builder.material_kd, np.float32), worlds)
+        self.spring_indices_host = _tile(springs, worlds, builder.particle_count).astype(np.int32)
+        self.spring_material_host = _tile(materials, worlds, self.materials_per_world).astype(np.int32)
+
+        d = self.device
+        self.particle_inv_mass = wp.array(self.inv_mass_host, dtype=float, device=d)
+        self.particle_sqrt_inv_mass = wp.array(np.sqrt(self.inv_mass_host), dtype=float, device=d)
+        self.particle_radius = wp.array(_tile(np.concatenate(builder.radii), worlds), dtype=float, device=d)
+        self.particle_world = wp.array(np.repeat(np.arange(worlds), builder.particle_count), dtype=int, device=d)
+        self.spring_indices = wp.array(self.spring_indices_host, dtype=wp.vec2i, device=d)
+        self.spring_rest_length = wp.array(_tile(rest, worlds), dtype=float, device=d)
+        self.spring_material = wp.array(self.spring_material_host, dtype=int, device=d)
+        self.material_ke = wp.array(self.material_ke_host, dtype=float, device=d)
+        self.material_kd = wp.array(self.material_kd_host, dtype=float, device=d)
+
+    # ------------------------------------------------------------------------------------------------
+
+    def cloth_index(self, name: str) -> int:
+        for k, c in enumerate(self.cloths):
+            if c.name == name:
+                return k
+        raise KeyError(f"no cloth named {name!r}; cloths: {', '.join(c.name for c in self.cloths)}")
+
+    def material_index(self, cloth: str, kind: str, world: int = 0) -> int:
+        """Index into ``material_ke``/``material_kd`` of one spring kind of one cloth in one world."""
+        if kind not in SPRING_KINDS:
+            raise KeyError(f"unknown spring kind {kind!r}; kinds: {', '.join(SPRING_KINDS)}")
+        return world * self.materials_per_world + self.cloths[self.cloth_index(cloth)].material_start + SPRING_KINDS.index(kind)
+
+    def set_materials(self, ke: np.ndarray, kd: np.ndarray):
+        """Replaces every material's stiffness and damping (host arrays of shape (material_count,))."""
+        self.material_ke_host[:] = ke
+        self.material_kd_host[:] = kd
+        self.material_ke.assign(self.material_ke_host)
+        self.material_kd.assign(self.material_kd_host)
+
+    def state(self) -> State:
+        """A new state at the initial positions and velocities."""
+        return State(self)
+
+    def control(self) -> Control:
+        """A new control holding the scene's gravity-free defaults (the simulator fills it)."""
+        return Control(self)
+
+    @property
+    def triangle_count(self) -> int:
+        return sum(len(c.triangles) for c in self.cloths) * self.world_count
+
+
+class State:
+    """What changes every substep.
+
+    Attributes:
+        particle_q: positions [m], shape (particle_count,), vec3.
+        particle_dq: displacement over the last substep [m], ``q - q_prev``, shape (particle_count,), vec3.
+        particle_f: accumulated spring forces [N], shape (particle_count,), vec3; zeroed by the integrator.
+    """
+
+    def __init__(self, model: Model, dt: float = 1.0):
+        d = model.device
+        self.particle_q = wp.array(model.initial_q, dtype=wp.vec3, device=d)
+        self.particle_dq = wp.zeros(model.particle_count, dtype=wp.vec3, device=d)
+        self.particle_f = wp.zeros(model.particle_count, dtype=wp.vec3, device=d)
+
+    def set_velocity(self, velocity: np.ndarray, dt: float):
+        """Sets the displacement so that the state moves at ``velocity`` [m/s] with substep ``dt`` [s]."""
+        self.particle_dq.assign((np.asarray(velocity, np.float32) * np.float32(dt)).astype(np.float32))
+
+
+class Control:
+    """Per-frame inputs, all in device arrays so that a captured graph sees their updates.
+
+    Attributes:
+        world_gravity: gravity [m/s^2] per world, shape (world_count,), vec3.
+        world_drag: air drag rate [1/s] per world, shape (world_count,), float.
+        sphere_center_start / sphere_center_end: sphere centres [m] at the start and end of the frame,
+            shape (world_count * spheres_per_world,), vec3.
+        sphere_radius, sphere_friction, sphere_restitution: per sphere, float.
+        plane: ``(nx, ny, nz, d)`` with ``n . x = d`` on the plane, shape (world_count * planes_per_world,), vec4.
+        plane_friction, plane_restitution: per plane, float.
+    """
+
+    def __init__(self, model: Model):
+        d = model.device
+        w = model.world_count
+        ns = max(model.spheres_per_world * w, 1)  # zero-size arrays are fine, but one keeps launches uniform
+        npl = max(model.planes_per_world * w, 1)
+        self.world_gravity = wp.zeros(w, dtype=wp.vec3, device=d)
+        self.world_drag = wp.zeros(w, dtype=float, device=d)
+        self.sphere_center_start = wp.zeros(ns, dtype=wp.vec3, device=d)
+        self.sphere_center_end = wp.zeros(ns, dtype=wp.vec3, device=d)
+        self.sphere_radius = wp.zeros(ns, dtype=float, device=d)
+        self.sphere_friction = wp.zeros(ns, dtype=float, device=d)
+        self.sphere_restitution = wp.zeros(ns, dtype=float, device=d)
+        self.plane = wp.zeros(npl, dtype=wp.vec4, device=d)
+        self.plane_friction = wp.zeros(npl, dtype=float, device=d)
+        self.plane_restitution = wp.zeros(npl, dtype=float, device=d)

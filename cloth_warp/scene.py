@@ -1,0 +1,533 @@
+"""The scene description: what to simulate, in SI units, validated before anything is built.
+
+A scene is plain data (keyword-only dataclasses) that can be written in Python or loaded from a TOML file
+with :func:`load_scene`. Every field is checked when its object is made; an invalid value raises
+:class:`~cloth_warp.errors.SceneError` naming the field and the value, so nothing downstream ever sees a
+bad number. The TOML format is documented in the README.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import math
+import os
+import sys
+from dataclasses import dataclass, field
+from typing import Any
+
+from .errors import SceneError
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - exercised on Python 3.10 only
+    import tomli as tomllib
+
+# Largest grid accepted: 2^26 particles (an 8192 x 8192 cloth). The model and two states need about
+# BYTES_PER_PARTICLE bytes a particle (positions, displacements, forces, masses, springs at ~6 a particle).
+MAX_GRID_PARTICLES = 1 << 26
+BYTES_PER_PARTICLE = 3 * 3 * 4 * 2 + 4 * 3 + 6 * (8 + 4 + 4)
+
+PIN_MODES = ("none", "corners", "top-corners", "top-edge")
+ORIENTATIONS = ("xz", "xy")
+
+
+# ----------------------------------------------------------------------------------------------------
+# Value checks. Each takes the field name and the value and returns the value normalised (floats, tuples).
+
+
+def _repr(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _number(name: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise SceneError(name, f"must be a number, got {_repr(value)}")
+    value = float(value)
+    if not math.isfinite(value):
+        raise SceneError(name, f"must be finite, got {value}")
+    return value
+
+
+def _positive(name: str, value: Any) -> float:
+    value = _number(name, value)
+    if value <= 0.0:
+        raise SceneError(name, f"must be > 0, got {value:g}")
+    return value
+
+
+def _non_negative(name: str, value: Any) -> float:
+    value = _number(name, value)
+    if value < 0.0:
+        raise SceneError(name, f"must be >= 0, got {value:g}")
+    return value
+
+
+def _unit_interval(name: str, value: Any) -> float:
+    value = _number(name, value)
+    if not 0.0 <= value <= 1.0:
+        raise SceneError(name, f"must lie in [0, 1], got {value:g}")
+    return value
+
+
+def _integer(name: str, value: Any, minimum: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        if isinstance(value, float) and value.is_integer():
+            value = int(value)
+        else:
+            raise SceneError(name, f"must be an integer, got {_repr(value)}")
+    if value < minimum:
+        raise SceneError(name, f"must be >= {minimum}, got {value}")
+    return value
+
+
+def _vector(name: str, value: Any, length: int = 3) -> tuple[float, ...]:
+    if isinstance(value, (str, bytes)) or not hasattr(value, "__len__") or len(value) != length:
+        raise SceneError(name, f"must be a list of {length} numbers, got {_repr(value)}")
+    return tuple(_number(f"{name}[{i}]", v) for i, v in enumerate(value))
+
+
+def _string(name: str, value: Any, choices: tuple[str, ...] | None = None) -> str:
+    if not isinstance(value, str):
+        raise SceneError(name, f"must be a string, got {_repr(value)}")
+    if choices is not None and value not in choices:
+        raise SceneError(name, f"must be one of {', '.join(repr(c) for c in choices)}, got {value!r}")
+    return value
+
+
+# ----------------------------------------------------------------------------------------------------
+# The scene's parts.
+
+
+@dataclass(kw_only=True)
+class Springs:
+    """Stiffness and damping of one kind of spring (stretch, shear or bend)."""
+
+    ke: float = 1000.0
+    """Stiffness [N/m]."""
+    kd: float = 1.0
+    """Damping along the spring [N s/m]."""
+
+    def __post_init__(self):
+        self.ke = _non_negative("ke", self.ke)
+        self.kd = _non_negative("kd", self.kd)
+
+
+@dataclass(kw_only=True)
+class Simulation:
+    """Time stepping and global forces."""
+
+    fps: float = 60.0
+    """Output frames per second [1/s]."""
+    frames: int = 120
+    """Number of frames to simulate."""
+    substeps: int | str = "auto"
+    """Substeps per frame, or ``"auto"`` to pick enough for the explicit stability limit."""
+    allow_unstable: bool = False
+    """Accept an explicit ``substeps`` beyond the stability limit (the run may explode)."""
+    gravity: tuple[float, float, float] = (0.0, -9.8, 0.0)
+    """Gravitational acceleration [m/s^2]."""
+    drag: float = 0.0
+    """Air drag rate [1/s]: free velocity decays as exp(-drag t)."""
+    device: str = "auto"
+    """Warp device: ``"auto"`` (CUDA when present, else CPU), ``"cpu"``, ``"cuda"`` or ``"cuda:N"``."""
+
+    def __post_init__(self):
+        self.fps = _positive("fps", self.fps)
+        self.frames = _integer("frames", self.frames, 1)
+        if isinstance(self.substeps, str):
+            if self.substeps != "auto":
+                raise SceneError("substeps", f"must be \"auto\" or an integer >= 1, got {self.substeps!r}")
+        else:
+            self.substeps = _integer("substeps", self.substeps, 1)
+        if not isinstance(self.allow_unstable, bool):
+            raise SceneError("allow_unstable", f"must be true or false, got {_repr(self.allow_unstable)}")
+        self.gravity = _vector("gravity", self.gravity)
+        self.drag = _non_negative("drag", self.drag)
+        self.device = _string("device", self.device)
+
+
+@dataclass(kw_only=True)
+class Cloth:
+    """One cloth: a rectangular grid, or a triangle mesh read from a USD file or given as arrays."""
+
+    name: str = "cloth"
+    """Unique name; also the USD prim name."""
+    resolution: tuple[int, int] = (32, 32)
+    """Particles along the grid's two directions (grid cloths only)."""
+    size: tuple[float, float] = (1.0, 1.0)
+    """Extent along the two grid directions [m] (grid cloths only)."""
+    center: tuple[float, float, float] = (0.0, 1.0, 0.0)
+    """Centre of the grid [m] (grid cloths only)."""
+    orientation: str = "xz"
+    """``"xz"``: horizontal, grid axes along x and z; ``"xy"``: vertical, along x and y."""
+    mass: float = 0.1
+    """Total mass [kg], shared evenly by a grid's particles, by area over a mesh's."""
+    pin: Any = "none"
+    """``"none"``, ``"corners"``, ``"top-corners"``, ``"top-edge"``, or a list of ``[i, j]`` grid indices
+    (``[k]`` vertex indices for a mesh). Row ``j = resolution[1] - 1`` is the top."""
+    stretch: Springs = field(default_factory=lambda: Springs(ke=1000.0, kd=1.0))
+    """Structural springs (grid neighbours, mesh edges)."""
+    shear: Springs = field(default_factory=lambda: Springs(ke=1000.0, kd=1.0))
+    """Shear springs (grid diagonals; meshes have none)."""
+    bend: Springs = field(default_factory=lambda: Springs(ke=100.0, kd=0.1))
+    """Bend springs (two grid cells apart; across each interior mesh edge)."""
+    thickness: float = 0.005
+    """Collision distance kept between particles and colliders [m]."""
+    velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """Initial velocity of every free particle [m/s]."""
+    mesh: str | None = None
+    """A USD file holding a ``UsdGeom.Mesh`` to use instead of a grid."""
+    prim: str | None = None
+    """Path of the mesh prim inside ``mesh``; default: the first mesh found."""
+    vertices: Any = None
+    """Mesh vertices [m], array of shape (n, 3), instead of a grid (Python API)."""
+    faces: Any = None
+    """Mesh triangles, integer array of shape (m, 3), with ``vertices``."""
+
+    def __post_init__(self):
+        self.name = _string("name", self.name)
+        if not self.name or not (self.name[0].isalpha() or self.name[0] == "_") or not all(
+            c.isalnum() or c == "_" for c in self.name
+        ):
+            raise SceneError("name", f"must be letters, digits and '_' starting with a letter, got {self.name!r}")
+        self.resolution = tuple(_integer(f"resolution[{i}]", v, 2) for i, v in enumerate(_seq("resolution", self.resolution, 2)))
+        count = self.resolution[0] * self.resolution[1]
+        if count > MAX_GRID_PARTICLES:
+            raise SceneError(
+                "resolution",
+                f"{list(self.resolution)} is {count:,} particles, about {count * BYTES_PER_PARTICLE / 2**30:.0f} GiB; "
+                f"at most {MAX_GRID_PARTICLES:,} particles are accepted",
+            )
+        size = _vector("size", self.size, 2)
+        for i, s in enumerate(size):
+            _positive(f"size[{i}]", s)
+        self.size = size
+        self.center = _vector("center", self.center)
+        self.orientation = _string("orientation", self.orientation, ORIENTATIONS)
+        self.mass = _positive("mass", self.mass)
+        for kind in ("stretch", "shear", "bend"):
+            value = getattr(self, kind)
+            if isinstance(value, dict):
+                value = _make(Springs, value, kind)
+            elif not isinstance(value, Springs):
+                raise SceneError(kind, f"must be a table {{ ke = ..., kd = ... }}, got {_repr(value)}")
+            setattr(self, kind, value)
+        self.thickness = _non_negative("thickness", self.thickness)
+        self.velocity = _vector("velocity", self.velocity)
+        if self.mesh is not None:
+            self.mesh = _string("mesh", self.mesh)
+        if self.prim is not None:
+            self.prim = _string("prim", self.prim)
+        if (self.vertices is None) != (self.faces is None):
+            raise SceneError("faces" if self.faces is None else "vertices", "vertices and faces go together")
+        if self.mesh is not None and self.vertices is not None:
+            raise SceneError("mesh", "give either a mesh file or vertices and faces, not both")
+        if self.vertices is not None:
+            self.vertices, self.faces = _check_mesh_arrays(self.vertices, self.faces)
+        self.pin = self._check_pin(self.pin)
+
+    @property
+    def is_grid(self) -> bool:
+        return self.mesh is None and self.vertices is None
+
+    def _check_pin(self, pin):
+        if isinstance(pin, str):
+            return _string("pin", pin, PIN_MODES)
+        if isinstance(pin, (list, tuple)):
+            result = []
+            for k, entry in enumerate(pin):
+                if self.is_grid:
+                    i, j = (_integer(f"pin[{k}][{a}]", v, 0) for a, v in enumerate(_seq(f"pin[{k}]", entry, 2)))
+                    if i >= self.resolution[0] or j >= self.resolution[1]:
+                        raise SceneError(
+                            f"pin[{k}]",
+                            f"grid index [{i}, {j}] is outside the {self.resolution[0]} x {self.resolution[1]} grid",
+                        )
+                    result.append((i, j))
+                else:
+                    entry = entry[0] if isinstance(entry, (list, tuple)) and len(entry) == 1 else entry
+                    index = _integer(f"pin[{k}]", entry, 0)
+                    if self.vertices is not None and index >= len(self.vertices):
+                        raise SceneError(f"pin[{k}]", f"vertex {index} is out of range (mesh has {len(self.vertices)})")
+                    result.append((index,))
+            return result
+        raise SceneError("pin", f"must be one of {', '.join(PIN_MODES)} or a list of indices, got {_repr(pin)}")
+
+
+def _seq(name: str, value: Any, length: int):
+    if isinstance(value, (str, bytes)) or not hasattr(value, "__len__") or len(value) != length:
+        raise SceneError(name, f"must be a list of {length} values, got {_repr(value)}")
+    return value
+
+
+def _check_mesh_arrays(vertices, faces):
+    import numpy as np
+
+    try:
+        v = np.asarray(vertices, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise SceneError("vertices", "must be numbers of shape (n, 3)") from None
+    if v.ndim != 2 or v.shape[1] != 3 or len(v) < 3:
+        raise SceneError("vertices", f"must have shape (n, 3) with n >= 3, got shape {v.shape}")
+    if not np.isfinite(v).all():
+        raise SceneError("vertices", f"must be finite; vertex {int(np.argwhere(~np.isfinite(v))[0, 0])} is not")
+    f = np.asarray(faces)
+    if f.ndim != 2 or f.shape[1] != 3 or len(f) < 1 or not np.issubdtype(f.dtype, np.integer):
+        raise SceneError("faces", f"must be an integer array of triangles, shape (m, 3), got shape {f.shape}")
+    if f.min() < 0 or f.max() >= len(v):
+        raise SceneError("faces", f"index {int(f.max() if f.max() >= len(v) else f.min())} out of range (n={len(v)})")
+    area = 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
+    degenerate = np.flatnonzero(area <= 1e-12 * max(1.0, float(np.ptp(v)) ** 2))
+    if len(degenerate):
+        raise SceneError("faces", f"face {int(degenerate[0])} is degenerate (zero area); {len(degenerate)} in all")
+    return v, f.astype(np.int64)
+
+
+@dataclass(kw_only=True)
+class Sphere:
+    """A rigid sphere collider, fixed or moving along keyframes."""
+
+    center: tuple[float, float, float] = (0.0, 0.5, 0.0)
+    """Centre [m] (at time 0 when keyframes are given without one at t = 0)."""
+    radius: float = 0.3
+    """Radius [m]."""
+    friction: float = 0.3
+    """Coulomb friction coefficient."""
+    restitution: float = 0.0
+    """Fraction of the normal velocity kept on impact, in [0, 1]."""
+    keyframes: list | None = None
+    """``[[t, [x, y, z]], ...]`` with strictly increasing times [s]; the centre is interpolated linearly
+    and held constant outside the keyframes."""
+
+    def __post_init__(self):
+        self.center = _vector("center", self.center)
+        self.radius = _positive("radius", self.radius)
+        self.friction = _non_negative("friction", self.friction)
+        self.restitution = _unit_interval("restitution", self.restitution)
+        if self.keyframes is not None:
+            if isinstance(self.keyframes, (str, bytes)) or not isinstance(self.keyframes, (list, tuple)) or not self.keyframes:
+                raise SceneError("keyframes", f"must be a non-empty list of [time, [x, y, z]], got {_repr(self.keyframes)}")
+            frames = []
+            for k, entry in enumerate(self.keyframes):
+                t, c = _seq(f"keyframes[{k}]", entry, 2)
+                t = _non_negative(f"keyframes[{k}][0]", t)
+                c = _vector(f"keyframes[{k}][1]", c)
+                if frames and t <= frames[-1][0]:
+                    raise SceneError(
+                        f"keyframes[{k}][0]", f"times must increase strictly, got {t:g} after {frames[-1][0]:g}"
+                    )
+                frames.append((t, c))
+            self.keyframes = frames
+
+    def center_at(self, t: float) -> tuple[float, float, float]:
+        """The centre [m] at time ``t`` [s]."""
+        if not self.keyframes:
+            return self.center
+        times = [k[0] for k in self.keyframes]
+        if t <= times[0]:
+            return self.keyframes[0][1]
+        if t >= times[-1]:
+            return self.keyframes[-1][1]
+        for (t0, c0), (t1, c1) in zip(self.keyframes, self.keyframes[1:]):
+            if t0 <= t <= t1:
+                a = (t - t0) / (t1 - t0)
+                return tuple(x0 + (x1 - x0) * a for x0, x1 in zip(c0, c1))
+        raise AssertionError("unreachable")  # pragma: no cover
+
+    @property
+    def moves(self) -> bool:
+        return bool(self.keyframes) and len({k[1] for k in self.keyframes}) > 1
+
+
+@dataclass(kw_only=True)
+class Plane:
+    """An infinite plane; particles are kept on the side its normal points to."""
+
+    point: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """A point on the plane [m]."""
+    normal: tuple[float, float, float] = (0.0, 1.0, 0.0)
+    """Normal pointing to the free side (normalised here)."""
+    friction: float = 0.5
+    """Coulomb friction coefficient."""
+    restitution: float = 0.0
+    """Fraction of the normal velocity kept on impact, in [0, 1]."""
+
+    def __post_init__(self):
+        self.point = _vector("point", self.point)
+        normal = _vector("normal", self.normal)
+        length = math.sqrt(sum(c * c for c in normal))
+        if length < 1e-12:
+            raise SceneError("normal", f"must not be zero, got {list(normal)}")
+        self.normal = tuple(c / length for c in normal)
+        self.friction = _non_negative("friction", self.friction)
+        self.restitution = _unit_interval("restitution", self.restitution)
+
+
+@dataclass(kw_only=True)
+class Box:
+    """Six inward-facing walls of an axis-aligned box."""
+
+    min: tuple[float, float, float] = (-2.0, 0.0, -2.0)
+    """Lower corner [m]."""
+    max: tuple[float, float, float] = (2.0, 4.0, 2.0)
+    """Upper corner [m]."""
+    friction: float = 0.5
+    """Coulomb friction coefficient of every wall."""
+    restitution: float = 0.0
+    """Fraction of the normal velocity kept on impact, in [0, 1]."""
+
+    def __post_init__(self):
+        self.min = _vector("min", self.min)
+        self.max = _vector("max", self.max)
+        for axis, (lo, hi) in enumerate(zip(self.min, self.max)):
+            if lo >= hi:
+                raise SceneError("max", f"must exceed min on every axis; axis {'xyz'[axis]}: min {lo:g} >= max {hi:g}")
+        self.friction = _non_negative("friction", self.friction)
+        self.restitution = _unit_interval("restitution", self.restitution)
+
+    def planes(self) -> list[Plane]:
+        """The six walls as planes whose normals point into the box."""
+        walls = []
+        for axis in range(3):
+            for sign, corner in ((1.0, self.min), (-1.0, self.max)):
+                n = [0.0, 0.0, 0.0]
+                n[axis] = sign
+                walls.append(Plane(point=corner, normal=n, friction=self.friction, restitution=self.restitution))
+        return walls
+
+
+@dataclass(kw_only=True)
+class Scene:
+    """A whole scene: simulation settings, cloths and colliders."""
+
+    simulation: Simulation = field(default_factory=Simulation)
+    cloths: list[Cloth] = field(default_factory=list)
+    spheres: list[Sphere] = field(default_factory=list)
+    planes: list[Plane] = field(default_factory=list)
+    box: Box | None = None
+    base_dir: str = "."
+    """Folder that relative paths (mesh files) are resolved against."""
+
+    def __post_init__(self):
+        if not self.cloths:
+            raise SceneError("cloth", "the scene needs at least one [[cloth]]")
+        names = set()
+        for i, cloth in enumerate(self.cloths):
+            if cloth.name in names:
+                raise SceneError(f"cloth[{i}].name", f"{cloth.name!r} is used by an earlier cloth; names must be unique")
+            names.add(cloth.name)
+
+    def all_planes(self) -> list[Plane]:
+        """The planes followed by the box's six walls."""
+        return list(self.planes) + (self.box.planes() if self.box is not None else [])
+
+    def cloth(self, name: str) -> Cloth:
+        for c in self.cloths:
+            if c.name == name:
+                return c
+        raise KeyError(f"no cloth named {name!r}; cloths: {', '.join(c.name for c in self.cloths)}")
+
+
+# ----------------------------------------------------------------------------------------------------
+# TOML loading.
+
+_TABLES = {"simulation": Simulation, "cloth": Cloth, "sphere": Sphere, "plane": Plane, "box": Box}
+_ARRAY_TABLES = {"cloth", "sphere", "plane"}
+
+
+def _suggest(key: str, choices) -> str:
+    close = difflib.get_close_matches(key, list(choices), n=1, cutoff=0.5)
+    return f" (did you mean {close[0]!r}?)" if close else f" (valid keys: {', '.join(sorted(choices))})"
+
+
+def _make(cls, table: Any, path: str):
+    """Builds ``cls`` from a TOML table, naming ``path`` in any error."""
+    if not isinstance(table, dict):
+        raise SceneError(path, f"must be a table, got {_repr(table)}")
+    allowed = {f.name for f in dataclasses.fields(cls) if f.name not in ("vertices", "faces")}
+    for key in table:
+        if key not in allowed:
+            raise SceneError(f"{path}.{key}", "unknown key" + _suggest(key, allowed))
+    try:
+        return cls(**table)
+    except SceneError as err:
+        raise err.under(path) from None
+
+
+def scene_from_dict(data: dict, base_dir: str = ".") -> Scene:
+    """Builds and validates a :class:`Scene` from a parsed TOML document."""
+    for key in data:
+        if key not in _TABLES:
+            raise SceneError(key, "unknown table" + _suggest(key, _TABLES))
+    simulation = _make(Simulation, data.get("simulation", {}), "simulation")
+    lists = {}
+    for key in _ARRAY_TABLES:
+        entries = data.get(key, [])
+        if isinstance(entries, dict):
+            raise SceneError(key, f"must be an array of tables: write [[{key}]], not [{key}]")
+        lists[key] = [_make(_TABLES[key], entry, f"{key}[{i}]") for i, entry in enumerate(entries)]
+    box = _make(Box, data["box"], "box") if "box" in data else None
+    scene = Scene(
+        simulation=simulation,
+        cloths=lists["cloth"],
+        spheres=lists["sphere"],
+        planes=lists["plane"],
+        box=box,
+        base_dir=base_dir,
+    )
+    for i, cloth in enumerate(scene.cloths):
+        if cloth.mesh is not None:
+            path = cloth.mesh if os.path.isabs(cloth.mesh) else os.path.join(base_dir, cloth.mesh)
+            if not os.path.isfile(path):
+                raise SceneError(f"cloth[{i}].mesh", f"no such file: {cloth.mesh!r}")
+    return scene
+
+
+def load_scene(path: str | os.PathLike) -> Scene:
+    """Reads and validates a scene file.
+
+    Raises:
+        SceneError: the file is missing, unreadable, not valid TOML (the message gives the line), or
+            describes an invalid scene (the message names the field and value).
+    """
+    path = os.fspath(path)
+    try:
+        with open(path, "rb") as f:
+            raw = f.read()
+    except FileNotFoundError:
+        raise SceneError("", f"scene file not found: {path}") from None
+    except OSError as err:
+        raise SceneError("", f"cannot read scene file {path}: {err.strerror}") from None
+    try:
+        data = tomllib.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError:
+        raise SceneError("", f"{path}: not a text (UTF-8) file") from None
+    except tomllib.TOMLDecodeError as err:
+        raise SceneError("", f"{path}: TOML syntax error: {err}") from None
+    return scene_from_dict(data, base_dir=os.path.dirname(os.path.abspath(path)))
+
+
+def demo_scene(frames: int = 120) -> Scene:
+    """The built-in demo: a cloth pinned at two corners swings down onto a sphere above a floor."""
+    return Scene(
+        simulation=Simulation(fps=60.0, frames=frames),
+        cloths=[
+            Cloth(
+                name="sheet",
+                resolution=(40, 40),
+                size=(1.2, 1.2),
+                center=(0.0, 1.1, 0.0),
+                orientation="xz",
+                mass=0.3,
+                pin="top-corners",
+                stretch=Springs(ke=400.0, kd=0.01),
+                shear=Springs(ke=200.0, kd=0.01),
+                bend=Springs(ke=10.0, kd=0.001),
+                thickness=0.01,
+            )
+        ],
+        spheres=[Sphere(center=(0.0, 0.45, 0.1), radius=0.3, friction=0.4)],
+        planes=[Plane(point=(0.0, 0.0, 0.0), normal=(0.0, 1.0, 0.0), friction=0.6)],
+    )

@@ -1,0 +1,355 @@
+"""The driver: substep loop, buffer rotation, CUDA graph capture, live parameter updates.
+
+Each substep reads ``states[cur]`` and writes ``states[1 - cur]``; the driver flips ``cur`` instead of
+copying. On CUDA a frame's substeps are captured once into a graph per starting buffer and replayed; only
+a change of the substep count (a structural change) recaptures. Parameters live in device arrays
+(:mod:`cloth_warp.model`), so ``set_springs``, ``set_gravity``, ``set_sphere`` and friends take effect on
+the next frame without rebuilding or recompiling anything; changes of stiffness, damping or drag re-run
+the stability analysis first.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import warp as wp
+
+from . import stability
+from .builder import SPRING_KINDS, ModelBuilder
+from .errors import SceneError, SimulationError
+from .kernels import linalg
+from .kernels.collide import launch_collide
+from .kernels.integrate import launch_find_bad_particle, launch_integrate
+from .kernels.springs import launch_eval_springs
+from .model import Model
+from .scene import Scene, Sphere
+
+_NO_BAD = np.iinfo(np.int32).max
+
+
+def resolve_device(name: str | None = "auto"):
+    """The Warp device for ``name``: ``"auto"`` is CUDA when present, else CPU.
+
+    Raises:
+        SceneError: the device is unknown or not present on this machine.
+    """
+    wp.init()
+    if name is None or name == "auto":
+        return wp.get_device("cuda:0" if wp.get_cuda_device_count() > 0 else "cpu")
+    if name == "cpu":
+        return wp.get_device("cpu")
+    if name == "cuda" or name.startswith("cuda:"):
+        count = wp.get_cuda_device_count()
+        if count == 0:
+            raise SceneError("device", f"{name!r} was asked for, but this machine has no CUDA device (use \"cpu\")")
+        index = 0 if name == "cuda" else name[5:]
+        if not str(index).isdigit() or int(index) >= count:
+            raise SceneError("device", f"{name!r} does not exist; this machine has cuda:0 to cuda:{count - 1}")
+        return wp.get_device(f"cuda:{int(index)}")
+    raise SceneError("device", f"unknown device {name!r}; use \"auto\", \"cpu\", \"cuda\" or \"cuda:N\"")
+
+
+class Simulator:
+    """Simulates a :class:`~cloth_warp.model.Model` frame by frame.
+
+    Args:
+        model: the cloths and colliders, on their device.
+        fps: output frames per second [1/s].
+        substeps: substeps per frame, or ``"auto"`` (enough for the stability limit, with margin).
+        gravity: gravitational acceleration [m/s^2], for every world.
+        drag: air drag rate [1/s].
+        allow_unstable: accept an explicit ``substeps`` beyond the stability limit.
+        use_graph: capture a frame's substeps in a CUDA graph (CUDA devices only).
+    """
+
+    def __init__(
+        self,
+        model: Model,
+        *,
+        fps: float = 60.0,
+        substeps: int | str = "auto",
+        gravity=(0.0, -9.8, 0.0),
+        drag: float = 0.0,
+        allow_unstable: bool = False,
+        use_graph: bool = True,
+    ):
+        self.model = model
+        self.device = model.device
+        self.fps = float(fps)
+        self.frame_dt = 1.0 / self.fps
+        self.allow_unstable = allow_unstable
+        self.use_graph = use_graph and self.device.is_cuda
+        self.control = model.control()
+        self.states = [model.state(), model.state()]
+        self.cur = 0
+        self.frame = 0
+        self.time = 0.0
+        self._graphs: dict[int, object] = {}
+        self._first_bad = wp.full(1, _NO_BAD, dtype=int, device=self.device)
+
+        w = model.world_count
+        self._gravity = np.tile(np.asarray(gravity, np.float32), (w, 1))
+        self._drag = np.full(w, float(drag), np.float32)
+        self.control.world_gravity.assign(self._gravity)
+        self.control.world_drag.assign(self._drag)
+
+        self._spheres = [[Sphere(**vars(s)) for s in model.spheres] for _ in range(w)]
+        self._planes = [list(model.planes) for _ in range(w)]
+        self._upload_colliders()
+
+        self._requested_substeps = substeps
+        self.substeps = 0
+        self.report = self._analyze()
+        self._set_substeps(self._pick_substeps(self.report))
+        self.states[0].set_velocity(model.initial_velocity, self.dt)
+
+    @classmethod
+    def from_scene(cls, scene: Scene, *, device=None, worlds: int = 1, **kwargs) -> Simulator:
+        """Builds the model of ``scene`` on ``device`` (default: the scene's) and a simulator for it."""
+        sim = scene.simulation
+        dev = resolve_device(device if device is not None else sim.device)
+        model = ModelBuilder.from_scene(scene).finalize(dev, worlds=worlds)
+        options = dict(
+            fps=sim.fps, substeps=sim.substeps, gravity=sim.gravity, drag=sim.drag, allow_unstable=sim.allow_unstable
+        )
+        options.update(kwargs)
+        return cls(model, **options)
+
+    # ------------------------------------------------------------------------------------------------
+    # Substeps and stability.
+
+    @property
+    def dt(self) -> float:
+        """Substep length [s]."""
+        return self.frame_dt / self.substeps
+
+    @property
+    def state(self):
+        """The current state (after the last completed frame)."""
+        return self.states[self.cur]
+
+    def _analyze(self) -> stability.StabilityReport:
+        return stability.analyze(self.model, self.frame_dt, drag=float(self._drag.max()), q=self.state.particle_q)
+
+    def _pick_substeps(self, report: stability.StabilityReport) -> int:
+        if self._requested_substeps == "auto":
+            return report.auto_substeps
+        n = int(self._requested_substeps)
+        report.check(n, self.allow_unstable)
+        return n
+
+    def _set_substeps(self, n: int):
+        if n == self.substeps:
+            return
+        if self.substeps:
+            # Keep velocities: the state stores displacements per substep.
+            for s in self.states:
+                wp.launch(
+                    linalg.scale_vec3,
+                    dim=self.model.particle_count,
+                    inputs=[s.particle_dq, self.substeps / n],
+                    outputs=[s.particle_dq],
+                    device=self.device,
+                )
+        self.substeps = n
+        self._graphs.clear()
+
+    def stability_summary(self) -> str:
+        """One line: the substeps in use and the stability limit."""
+        return self.report.describe(self.substeps)
+
+    # ------------------------------------------------------------------------------------------------
+    # Stepping.
+
+    def _substep_loop(self):
+        m, c, dt, n = self.model, self.control, self.dt, self.substeps
+        for k in range(n):
+            s_in, s_out = self.states[self.cur], self.states[1 - self.cur]
+            launch_eval_springs(m, s_in, dt)
+            launch_integrate(m, c, s_in, s_out, dt)
+            launch_collide(m, c, s_out, (k + 1) / n, self.frame_dt, dt)
+            self.cur = 1 - self.cur
+        launch_find_bad_particle(m, self.states[self.cur], dt, self._first_bad)
+
+    def step(self, frames: int = 1):
+        """Advances ``frames`` frames. Raises :class:`SimulationError` when the state turns non-finite."""
+        for _ in range(frames):
+            self._update_sphere_path()
+            if self.use_graph:
+                start = self.cur
+                graph = self._graphs.get(start)
+                if graph is None:
+                    with wp.ScopedCapture(device=self.device) as capture:
+                        self._substep_loop()
+                    graph = self._graphs[start] = (capture.graph, self.cur)
+                    self.cur = start
+                wp.capture_launch(graph[0])
+                self.cur = graph[1]
+            else:
+                self._substep_loop()
+            self.frame += 1
+            self.time = self.frame * self.frame_dt
+            self._check_finite()
+
+    def _check_finite(self):
+        bad = int(self._first_bad.numpy()[0])
+        if bad == _NO_BAD:
+            return
+        m = self.model
+        world, local = divmod(bad, m.particles_per_world)
+        cloth = next(c for c in m.cloths if c.particle_start <= local < c.particle_start + c.particle_count)
+        copy = f" (batch copy {world})" if m.world_count > 1 else ""
+        raise SimulationError(
+            f"frame {self.frame}: cloth {cloth.name!r}{copy} became non-finite or ran away (particle "
+            f"{local - cloth.particle_start}); {self.stability_summary()}. Likely cause: a stiffness, damping or "
+            "substep setting beyond the stability limit (allow_unstable), or a collider moving too fast"
+        )
+
+    # ------------------------------------------------------------------------------------------------
+    # Results.
+
+    def positions(self, cloth: str | None = None, world: int | None = None) -> np.ndarray:
+        """Current particle positions [m] as numpy.
+
+        Shape (particle_count, 3) for everything; with ``cloth``, that cloth's particles; with ``world``,
+        only that batch copy; with ``cloth`` and no ``world`` on a batch, shape (worlds, n, 3).
+        """
+        q = self.state.particle_q.numpy()
+        m = self.model
+        per_world = q.reshape(m.world_count, m.particles_per_world, 3)
+        if cloth is not None:
+            c = m.cloths[m.cloth_index(cloth)]
+            per_world = per_world[:, c.particle_start : c.particle_start + c.particle_count]
+        if world is not None:
+            return per_world[world]
+        if cloth is None and m.world_count == 1:
+            return q
+        return per_world if m.world_count > 1 else per_world[0]
+
+    def velocities(self) -> np.ndarray:
+        """Current particle velocities [m/s], shape (particle_count, 3)."""
+        return self.state.particle_dq.numpy() / self.dt
+
+    def sphere_centers(self, world: int = 0) -> list[tuple[float, float, float]]:
+        """Sphere centres [m] at the current time."""
+        return [s.center_at(self.time) for s in self._spheres[world]]
+
+    # ------------------------------------------------------------------------------------------------
+    # Live parameters.
+
+    def _worlds(self, world):
+        return range(self.model.world_count) if world is None else [world]
+
+    def set_springs(self, cloth: str, kind: str, *, ke: float | None = None, kd: float | None = None, world=None):
+        """Changes one spring kind's stiffness [N/m] and/or damping [N s/m] of a cloth (all worlds by default).
+
+        Re-runs the stability analysis: with ``substeps="auto"`` the substep count follows; with an explicit
+        count a change beyond the limit is refused (:class:`StabilityError`) and nothing changes.
+        """
+        if kind not in SPRING_KINDS:
+            raise SceneError("kind", f"must be one of {', '.join(SPRING_KINDS)}, got {kind!r}")
+        m = self.model
+        old_ke, old_kd = m.material_ke_host.copy(), m.material_kd_host.copy()
+        new_ke, new_kd = old_ke.copy(), old_kd.copy()
+        for w in self._worlds(world):
+            i = m.material_index(cloth, kind, w)
+            if ke is not None:
+                new_ke[i] = _check_non_negative(f"{kind}.ke", ke)
+            if kd is not None:
+                new_kd[i] = _check_non_negative(f"{kind}.kd", kd)
+        m.set_materials(new_ke, new_kd)
+        self._restabilize(lambda: m.set_materials(old_ke, old_kd))
+
+    def set_drag(self, drag: float, world=None):
+        """Changes the air drag rate [1/s]."""
+        old = self._drag.copy()
+        for w in self._worlds(world):
+            self._drag[w] = _check_non_negative("drag", drag)
+        self.control.world_drag.assign(self._drag)
+
+        def undo():
+            self._drag[:] = old
+            self.control.world_drag.assign(self._drag)
+
+        self._restabilize(undo)
+
+    def _restabilize(self, undo):
+        try:
+            report = self._analyze()
+            n = self._pick_substeps(report)
+        except Exception:
+            undo()
+            raise
+        self.report = report
+        self._set_substeps(n)
+
+    def set_gravity(self, gravity, world=None):
+        """Changes gravity [m/s^2]."""
+        g = np.asarray(gravity, np.float32)
+        if g.shape != (3,) or not np.isfinite(g).all():
+            raise SceneError("gravity", f"must be 3 finite numbers, got {gravity!r}")
+        for w in self._worlds(world):
+            self._gravity[w] = g
+        self.control.world_gravity.assign(self._gravity)
+
+    def set_sphere(self, index: int, *, center=None, radius=None, friction=None, restitution=None, world=None):
+        """Changes a sphere; a new ``center`` [m] replaces its keyframes (it then stays there)."""
+        for w in self._worlds(world):
+            old = self._spheres[w][index]
+            fields = dict(vars(old))
+            if center is not None:
+                fields.update(center=center, keyframes=None)
+            for name, value in (("radius", radius), ("friction", friction), ("restitution", restitution)):
+                if value is not None:
+                    fields[name] = value
+            try:
+                self._spheres[w][index] = Sphere(**fields)
+            except SceneError as err:
+                raise err.under(f"sphere[{index}]") from None
+        self._upload_colliders()
+
+    def set_plane(self, index: int, *, friction=None, restitution=None, world=None):
+        """Changes a plane's (or box wall's) friction and restitution."""
+        from .scene import Plane
+
+        for w in self._worlds(world):
+            fields = dict(vars(self._planes[w][index]))
+            for name, value in (("friction", friction), ("restitution", restitution)):
+                if value is not None:
+                    fields[name] = value
+            try:
+                self._planes[w][index] = Plane(**fields)
+            except SceneError as err:
+                raise err.under(f"plane[{index}]") from None
+        self._upload_colliders()
+
+    def _upload_colliders(self):
+        c = self.control
+        spheres = [s for world in self._spheres for s in world]
+        if spheres:
+            c.sphere_radius.assign(np.array([s.radius for s in spheres], np.float32))
+            c.sphere_friction.assign(np.array([s.friction for s in spheres], np.float32))
+            c.sphere_restitution.assign(np.array([s.restitution for s in spheres], np.float32))
+            self._update_sphere_path()
+        planes = [p for world in self._planes for p in world]
+        if planes:
+            c.plane.assign(np.array([(*p.normal, float(np.dot(p.normal, p.point))) for p in planes], np.float32))
+            c.plane_friction.assign(np.array([p.friction for p in planes], np.float32))
+            c.plane_restitution.assign(np.array([p.restitution for p in planes], np.float32))
+
+    def _update_sphere_path(self):
+        spheres = [s for world in self._spheres for s in world]
+        if not spheres:
+            return
+        t0, t1 = self.frame * self.frame_dt, (self.frame + 1) * self.frame_dt
+        self.control.sphere_center_start.assign(np.array([s.center_at(t0) for s in spheres], np.float32))
+        self.control.sphere_center_end.assign(np.array([s.center_at(t1) for s in spheres], np.float32))
+
+
+def _check_non_negative(name, value) -> float:
+    value = float(value)
+    if not math.isfinite(value) or value < 0.0:
+        raise SceneError(name, f"must be a finite number >= 0, got {value}")
+    return value
+

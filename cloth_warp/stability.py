@@ -1,0 +1,197 @@
+"""The explicit integrator's stability limit, and the substep count that respects it.
+
+Derivation. Linearise the spring network about its current shape: ``M x'' = -K x - C x' + f_ext`` with
+``K = sum ke d d^T`` and ``C = sum kd d d^T`` over the springs (each term on its pair of particles; the
+geometric term ``ke (1 - L/l) (I - d d^T)`` vanishes at rest length and is left to the safety margin).
+Position Verlet with the velocity taken as the last displacement over ``h``, and air drag as a factor
+``e = exp(-drag h)`` on that displacement, is
+
+    x[n+1] - x[n] = e (x[n] - x[n-1]) - h^2 M^-1 K x[n] - h M^-1 C (x[n] - x[n-1]).
+
+For a mode with ``M^-1 K -> w^2`` and ``M^-1 C -> g`` (exact when ``C`` is proportional to ``K``, e.g. one
+kd/ke ratio for all springs) the characteristic polynomial is
+``z^2 - (1 + e - g h - w^2 h^2) z + (e - g h)``, and the Jury criterion for both roots inside the unit circle
+reduces to ``w^2 h^2 + 2 g h < 2 (1 + e)`` (the other two conditions then hold). In matrix form the substep
+``h`` is stable when
+
+    rho(h) = lambda_max( W^1/2 (h^2 K + 2 h C) W^1/2 ) < 2 (1 + exp(-drag h)),      W = M^-1,
+
+i.e. damping limits the step as much as stiffness does: ``2 h C`` is first order in ``h`` and dominates at
+small steps. A Gershgorin bound on ``rho`` (the largest row sum) is safe but loose: it overestimates a
+regular grid's ``lambda_max`` by about a quarter. Here ``rho`` is estimated by Lanczos iteration on the
+actual operator, matrix-free on the model's device: within a fraction of a percent after a few dozen
+matrix-vector products, approaching from below. Pinned particles (``W = 0``) drop out.
+
+The largest stable substep ``h_max`` solves ``rho(h) = 2 (1 + exp(-drag h))``; it is found from the bound
+``rho(h) <= h^2 lambda_max(K~) + 2 h lambda_max(C~)`` and a few secant refinements on ``rho(h)`` itself.
+``substeps="auto"`` takes ``h <= AUTO_SAFETY * h_max``; an explicit count with ``h > h_max`` is refused.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import warp as wp
+
+from .errors import StabilityError
+from .kernels import linalg
+from .kernels.springs import apply_spring_operator
+
+# auto substeps keep 10% below the estimated limit: room for the geometric stiffness of stretched springs
+# (a few percent for cloth under gravity), for Lanczos approaching rho from below, and for collisions.
+AUTO_SAFETY = 0.9
+# Lanczos steps: the largest Ritz value of a grid's operator settles to 1e-4 within about 40.
+LANCZOS_STEPS = 60
+LANCZOS_TOL = 1e-5
+MAX_SUBSTEPS = 100_000
+
+
+@dataclass
+class StabilityReport:
+    """Result of a stability analysis of one model."""
+
+    h_max: float
+    """Largest stable substep [s]."""
+    lambda_stiffness: float
+    """lambda_max of W^1/2 K W^1/2 [1/s^2] (the squared highest angular frequency)."""
+    lambda_damping: float
+    """lambda_max of W^1/2 C W^1/2 [1/s]."""
+    frame_dt: float
+    """Frame length [s] the substep counts refer to."""
+
+    @property
+    def min_substeps(self) -> int:
+        """Fewest substeps per frame that are stable."""
+        return _substeps_for(self.frame_dt, self.h_max)
+
+    @property
+    def auto_substeps(self) -> int:
+        """Substeps chosen by ``substeps="auto"``: ``h <= AUTO_SAFETY * h_max``."""
+        return _substeps_for(self.frame_dt, AUTO_SAFETY * self.h_max)
+
+    def describe(self, substeps: int) -> str:
+        h = self.frame_dt / substeps
+        return (
+            f"{substeps} substeps per frame (dt {h * 1e3:.4g} ms); stability limit dt <= {self.h_max * 1e3:.4g} ms, "
+            f"i.e. >= {self.min_substeps} substeps at {1.0 / self.frame_dt:g} fps"
+        )
+
+    def check(self, substeps: int, allow_unstable: bool = False):
+        """Raises :class:`StabilityError` if ``substeps`` per frame lie beyond the limit."""
+        if self.frame_dt / substeps > self.h_max and not allow_unstable:
+            raise StabilityError(
+                f"substeps = {substeps} is beyond the explicit stability limit: dt = "
+                f"{self.frame_dt / substeps * 1e3:.4g} ms > {self.h_max * 1e3:.4g} ms; at least {self.min_substeps} "
+                f"substeps per frame are needed (use substeps = \"auto\", lower ke/kd, or pass allow_unstable)"
+            )
+
+
+def _substeps_for(frame_dt: float, h: float) -> int:
+    if not math.isfinite(h) or h <= 0.0:
+        return MAX_SUBSTEPS
+    # A hair of slack so that a frame_dt / n exactly at the limit counts as n, not n + 1.
+    return max(1, min(MAX_SUBSTEPS, math.ceil(frame_dt / h * (1.0 - 1e-9))))
+
+
+class _Operator:
+    """Matrix-free ``x -> W^1/2 (a K + b C) W^1/2 x`` on the model's device, linearised about ``q``."""
+
+    def __init__(self, model, q):
+        self.model = model
+        self.q = q
+        d = model.device
+        n = model.particle_count
+        self.v = wp.zeros(n, dtype=wp.vec3, device=d)
+        self.v_prev = wp.zeros(n, dtype=wp.vec3, device=d)
+        self.w = wp.zeros(n, dtype=wp.vec3, device=d)
+        self.scratch = wp.zeros(1, dtype=float, device=d)
+        rng = np.random.default_rng(12345)
+        start = rng.standard_normal((n, 3)).astype(np.float32)
+        start *= (model.inv_mass_host > 0)[:, None]
+        self.start = start
+
+    def apply(self, a: float, b: float, x, y):
+        m = self.model
+        y.zero_()
+        wp.launch(
+            apply_spring_operator,
+            dim=m.spring_count,
+            inputs=[m.spring_indices, m.spring_material, m.material_ke, m.material_kd, m.particle_sqrt_inv_mass, self.q, a, b, x],
+            outputs=[y],
+            device=m.device,
+        )
+
+    def lambda_max(self, a: float, b: float) -> float:
+        """Largest eigenvalue of ``W^1/2 (a K + b C) W^1/2`` by Lanczos iteration (a lower estimate)."""
+        if self.model.spring_count == 0 or not np.any(self.start):
+            return 0.0
+        d = self.model.device
+        norm = float(np.linalg.norm(self.start))
+        self.v.assign(self.start / norm)
+        self.v_prev.zero_()
+        alphas, betas = [], []
+        beta = 0.0
+        estimate = 0.0
+        for k in range(LANCZOS_STEPS):
+            self.apply(a, b, self.v, self.w)
+            alpha = linalg.dot(self.w, self.v, self.scratch)
+            wp.launch(linalg.lanczos_orthogonalize, dim=self.w.shape[0], inputs=[self.v, self.v_prev, alpha, beta], outputs=[self.w], device=d)
+            alphas.append(alpha)
+            beta = math.sqrt(max(linalg.dot(self.w, self.w, self.scratch), 0.0))
+            if k % 5 == 4 or beta <= 1e-30:
+                t = np.diag(alphas) + np.diag(betas, 1) + np.diag(betas, -1)
+                new = float(np.linalg.eigvalsh(t)[-1])
+                converged = abs(new - estimate) <= LANCZOS_TOL * abs(new)
+                estimate = new
+                if converged or beta <= 1e-30 * max(abs(new), 1.0):
+                    break
+            betas.append(beta)
+            self.v_prev, self.v = self.v, self.v_prev
+            wp.launch(linalg.scale_vec3, dim=self.w.shape[0], inputs=[self.w, 1.0 / beta], outputs=[self.v], device=d)
+        if len(betas) >= len(alphas):
+            betas = betas[: len(alphas) - 1]
+        t = np.diag(alphas) + np.diag(betas, 1) + np.diag(betas, -1)
+        return float(np.linalg.eigvalsh(t)[-1])
+
+
+def analyze(model, frame_dt: float, *, drag: float = 0.0, q=None) -> StabilityReport:
+    """Estimates the largest stable substep of ``model`` (linearised about ``q``, default its initial shape).
+
+    ``drag`` is the largest air drag rate [1/s] of any world: drag also bounds the explicit step.
+    """
+    if q is None:
+        q = wp.array(model.initial_q, dtype=wp.vec3, device=model.device)
+    op = _Operator(model, q)
+    lam_k = op.lambda_max(1.0, 0.0)
+    lam_c = op.lambda_max(0.0, 1.0)
+
+    def limit(h):
+        return 2.0 * (1.0 + math.exp(-drag * h))
+
+    def solve(scale):
+        # Largest h with scale * (h^2 lam_k + 2 h lam_c) <= limit(h); the limit changes slowly with h.
+        h = frame_dt
+        for _ in range(4):
+            lim = limit(h) / scale
+            if lam_k > 0.0:
+                h = (-lam_c + math.sqrt(lam_c * lam_c + lam_k * lim)) / lam_k
+            elif lam_c > 0.0:
+                h = lim / (2.0 * lam_c)
+            else:
+                return math.inf
+        return h
+
+    h = solve(1.0)  # safe: the bound is at least rho(h)
+    if math.isfinite(h):
+        # Refine on rho(h) itself: the bound is exact when C is proportional to K, loose when the stiffest
+        # and the most damped modes differ.
+        for _ in range(3):
+            bound = h * h * lam_k + 2.0 * h * lam_c
+            rho = op.lambda_max(h * h, 2.0 * h)
+            scale = rho / bound if bound > 0.0 else 1.0
+            if scale >= 1.0 - 1e-4:
+                break
+            h = solve(scale)
+    return StabilityReport(h_max=h, lambda_stiffness=lam_k, lambda_damping=lam_c, frame_dt=frame_dt)

@@ -1,0 +1,135 @@
+"""Sphere and plane collisions, resolved on every substep after integration.
+
+A particle closer to a collider than its thickness is pushed out to the surface plus the thickness. The
+push moves the position only; the velocity ``v = dq/dt`` (relative to the collider's own velocity) then
+loses its inward normal part, which comes back scaled by ``restitution``, and its tangential part is cut by
+Coulomb friction: at most ``friction`` times the normal velocity change. A few passes over all colliders
+let a particle caught between two of them (a corner of the box, a sphere resting on the floor) end the
+substep outside both.
+"""
+
+import warp as wp
+
+wp.set_module_options({"enable_backward": False})
+
+# Passes over all colliders per substep. One suffices for a single collider; corners of the box and a
+# sphere touching a plane need a second, the third is margin.
+COLLISION_PASSES = 3
+
+
+@wp.func
+def contact_response(
+    q: wp.vec3,
+    dq: wp.vec3,
+    normal: wp.vec3,
+    depth: float,
+    collider_velocity: wp.vec3,
+    friction: float,
+    restitution: float,
+    dt: float,
+):
+    q_new = q + normal * depth
+    v = dq / dt - collider_velocity
+    vn = wp.dot(v, normal)
+    if vn < 0.0:
+        vt = v - normal * vn
+        dvn = -(1.0 + restitution) * vn
+        vt_len = wp.length(vt)
+        if vt_len > 0.0:
+            vt = vt * wp.max(0.0, 1.0 - friction * dvn / vt_len)
+        v = vt - normal * (restitution * vn)
+    return q_new, (v + collider_velocity) * dt
+
+
+@wp.kernel
+def collide_particles(
+    # Model:
+    particle_inv_mass: wp.array[float],
+    particle_radius: wp.array[float],
+    particle_world: wp.array[int],
+    spheres_per_world: int,
+    planes_per_world: int,
+    # Control:
+    sphere_center_start: wp.array[wp.vec3],
+    sphere_center_end: wp.array[wp.vec3],
+    sphere_radius: wp.array[float],
+    sphere_friction: wp.array[float],
+    sphere_restitution: wp.array[float],
+    plane: wp.array[wp.vec4],
+    plane_friction: wp.array[float],
+    plane_restitution: wp.array[float],
+    # Scalars:
+    alpha: float,
+    frame_dt: float,
+    dt: float,
+    # State in/out:
+    particle_q: wp.array[wp.vec3],
+    particle_dq: wp.array[wp.vec3],
+):
+    tid = wp.tid()
+    if particle_inv_mass[tid] == 0.0:
+        return
+    q = particle_q[tid]
+    dq = particle_dq[tid]
+    r = particle_radius[tid]
+    world = particle_world[tid]
+
+    for _p in range(COLLISION_PASSES):
+        for k in range(spheres_per_world):
+            s = world * spheres_per_world + k
+            c0 = sphere_center_start[s]
+            c1 = sphere_center_end[s]
+            # The centre moves linearly over the frame; alpha is the end of this substep in [0, 1].
+            c = c0 + (c1 - c0) * alpha
+            offset = q - c
+            dist = wp.length(offset)
+            reach = sphere_radius[s] + r
+            if dist < reach:
+                n = wp.vec3(0.0, 1.0, 0.0)
+                if dist > 0.0:
+                    n = offset / dist
+                q, dq = contact_response(
+                    q, dq, n, reach - dist, (c1 - c0) / frame_dt, sphere_friction[s], sphere_restitution[s], dt
+                )
+        for k in range(planes_per_world):
+            p = world * planes_per_world + k
+            pl = plane[p]
+            n = wp.vec3(pl[0], pl[1], pl[2])
+            height = wp.dot(q, n) - pl[3]
+            if height < r:
+                q, dq = contact_response(
+                    q, dq, n, r - height, wp.vec3(0.0), plane_friction[p], plane_restitution[p], dt
+                )
+
+    particle_q[tid] = q
+    particle_dq[tid] = dq
+
+
+def launch_collide(model, control, state, alpha: float, frame_dt: float, dt: float):
+    """Resolves collisions of ``state`` in place at fraction ``alpha`` of the frame."""
+    if model.particle_count == 0 or (model.spheres_per_world == 0 and model.planes_per_world == 0):
+        return
+    wp.launch(
+        collide_particles,
+        dim=model.particle_count,
+        inputs=[
+            model.particle_inv_mass,
+            model.particle_radius,
+            model.particle_world,
+            model.spheres_per_world,
+            model.planes_per_world,
+            control.sphere_center_start,
+            control.sphere_center_end,
+            control.sphere_radius,
+            control.sphere_friction,
+            control.sphere_restitution,
+            control.plane,
+            control.plane_friction,
+            control.plane_restitution,
+            alpha,
+            frame_dt,
+            dt,
+        ],
+        outputs=[state.particle_q, state.particle_dq],
+        device=model.device,
+    )
