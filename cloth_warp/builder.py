@@ -155,15 +155,24 @@ def read_usd_mesh(path: str, prim_path: str | None = None) -> tuple[np.ndarray, 
         raise SceneError("mesh", f"mesh {prim.GetPath()} in {path!r} has no faces")
     if np.any(counts < 3):
         bad = int(np.flatnonzero(counts < 3)[0])
-        raise SceneError("mesh", f"face {bad} of {prim.GetPath()} has {counts[bad]} vertices and cannot be triangulated")
+        raise SceneError(
+            "mesh", f"face {bad} of {prim.GetPath()} has {counts[bad]} vertices and cannot be triangulated"
+        )
     if counts.sum() != len(indices) or indices.min() < 0 or indices.max() >= len(points):
         raise SceneError("mesh", f"mesh {prim.GetPath()} in {path!r} has inconsistent face indices")
     xform = np.array(UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(Usd.TimeCode.Default()))
     points = points @ xform[:3, :3] + xform[3, :3]
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
     tris = [
-        np.stack([indices[s + np.zeros(c - 2, np.int64)], indices[s + 1 + np.arange(c - 2)], indices[s + 2 + np.arange(c - 2)]], 1)
-        for s, c in zip(starts, counts)
+        np.stack(
+            [
+                indices[s + np.zeros(c - 2, np.int64)],
+                indices[s + 1 + np.arange(c - 2)],
+                indices[s + 2 + np.arange(c - 2)],
+            ],
+            1,
+        )
+        for s, c in zip(starts, counts, strict=True)
     ]
     return points, np.concatenate(tris)
 

@@ -65,7 +65,9 @@ def main(argv=None) -> int:
         path = simulate_to_usd(sim, args.out, frames, progress=not args.quiet)
     except KeyboardInterrupt as err:
         kept = getattr(err, "partial_output", None)
-        return _fail(f"interrupted at frame {sim.frame}" + (f"; frames 0-{sim.frame} kept in {kept}" if kept else ""), 130)
+        return _fail(
+            f"interrupted at frame {sim.frame}" + (f"; frames 0-{sim.frame} kept in {kept}" if kept else ""), 130
+        )
     except (SimulationError, ClothWarpError) as err:
         kept = getattr(err, "partial_output", None)
         return _fail(str(err) + (f"; frames 0-{sim.frame - 1} kept in {kept}" if kept else ""), 1)

@@ -91,7 +91,11 @@ class Model:
         """Index into ``material_ke``/``material_kd`` of one spring kind of one cloth in one world."""
         if kind not in SPRING_KINDS:
             raise KeyError(f"unknown spring kind {kind!r}; kinds: {', '.join(SPRING_KINDS)}")
-        return world * self.materials_per_world + self.cloths[self.cloth_index(cloth)].material_start + SPRING_KINDS.index(kind)
+        return (
+            world * self.materials_per_world
+            + self.cloths[self.cloth_index(cloth)].material_start
+            + SPRING_KINDS.index(kind)
+        )
 
     def set_materials(self, ke: np.ndarray, kd: np.ndarray):
         """Replaces every material's stiffness and damping (host arrays of shape (material_count,))."""

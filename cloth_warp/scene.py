@@ -138,7 +138,7 @@ class Simulation:
         self.frames = _integer("frames", self.frames, 1)
         if isinstance(self.substeps, str):
             if self.substeps != "auto":
-                raise SceneError("substeps", f"must be \"auto\" or an integer >= 1, got {self.substeps!r}")
+                raise SceneError("substeps", f'must be "auto" or an integer >= 1, got {self.substeps!r}')
         else:
             self.substeps = _integer("substeps", self.substeps, 1)
         if not isinstance(self.allow_unstable, bool):
@@ -188,11 +188,15 @@ class Cloth:
 
     def __post_init__(self):
         self.name = _string("name", self.name)
-        if not self.name or not (self.name[0].isalpha() or self.name[0] == "_") or not all(
-            c.isalnum() or c == "_" for c in self.name
+        if (
+            not self.name
+            or not (self.name[0].isalpha() or self.name[0] == "_")
+            or not all(c.isalnum() or c == "_" for c in self.name)
         ):
             raise SceneError("name", f"must be letters, digits and '_' starting with a letter, got {self.name!r}")
-        self.resolution = tuple(_integer(f"resolution[{i}]", v, 2) for i, v in enumerate(_seq("resolution", self.resolution, 2)))
+        self.resolution = tuple(
+            _integer(f"resolution[{i}]", v, 2) for i, v in enumerate(_seq("resolution", self.resolution, 2))
+        )
         count = self.resolution[0] * self.resolution[1]
         if count > MAX_GRID_PARTICLES:
             raise SceneError(
@@ -307,8 +311,14 @@ class Sphere:
         self.friction = _non_negative("friction", self.friction)
         self.restitution = _unit_interval("restitution", self.restitution)
         if self.keyframes is not None:
-            if isinstance(self.keyframes, (str, bytes)) or not isinstance(self.keyframes, (list, tuple)) or not self.keyframes:
-                raise SceneError("keyframes", f"must be a non-empty list of [time, [x, y, z]], got {_repr(self.keyframes)}")
+            if (
+                isinstance(self.keyframes, (str, bytes))
+                or not isinstance(self.keyframes, (list, tuple))
+                or not self.keyframes
+            ):
+                raise SceneError(
+                    "keyframes", f"must be a non-empty list of [time, [x, y, z]], got {_repr(self.keyframes)}"
+                )
             frames = []
             for k, entry in enumerate(self.keyframes):
                 t, c = _seq(f"keyframes[{k}]", entry, 2)
@@ -330,10 +340,10 @@ class Sphere:
             return self.keyframes[0][1]
         if t >= times[-1]:
             return self.keyframes[-1][1]
-        for (t0, c0), (t1, c1) in zip(self.keyframes, self.keyframes[1:]):
+        for (t0, c0), (t1, c1) in zip(self.keyframes, self.keyframes[1:], strict=False):
             if t0 <= t <= t1:
                 a = (t - t0) / (t1 - t0)
-                return tuple(x0 + (x1 - x0) * a for x0, x1 in zip(c0, c1))
+                return tuple(x0 + (x1 - x0) * a for x0, x1 in zip(c0, c1, strict=True))
         raise AssertionError("unreachable")  # pragma: no cover
 
     @property
@@ -381,7 +391,7 @@ class Box:
     def __post_init__(self):
         self.min = _vector("min", self.min)
         self.max = _vector("max", self.max)
-        for axis, (lo, hi) in enumerate(zip(self.min, self.max)):
+        for axis, (lo, hi) in enumerate(zip(self.min, self.max, strict=True)):
             if lo >= hi:
                 raise SceneError("max", f"must exceed min on every axis; axis {'xyz'[axis]}: min {lo:g} >= max {hi:g}")
         self.friction = _non_negative("friction", self.friction)
@@ -416,7 +426,9 @@ class Scene:
         names = set()
         for i, cloth in enumerate(self.cloths):
             if cloth.name in names:
-                raise SceneError(f"cloth[{i}].name", f"{cloth.name!r} is used by an earlier cloth; names must be unique")
+                raise SceneError(
+                    f"cloth[{i}].name", f"{cloth.name!r} is used by an earlier cloth; names must be unique"
+                )
             names.add(cloth.name)
 
     def all_planes(self) -> list[Plane]:

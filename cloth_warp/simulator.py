@@ -42,12 +42,12 @@ def resolve_device(name: str | None = "auto"):
     if name == "cuda" or name.startswith("cuda:"):
         count = wp.get_cuda_device_count()
         if count == 0:
-            raise SceneError("device", f"{name!r} was asked for, but this machine has no CUDA device (use \"cpu\")")
+            raise SceneError("device", f'{name!r} was asked for, but this machine has no CUDA device (use "cpu")')
         index = 0 if name == "cuda" else name[5:]
         if not str(index).isdigit() or int(index) >= count:
             raise SceneError("device", f"{name!r} does not exist; this machine has cuda:0 to cuda:{count - 1}")
         return wp.get_device(f"cuda:{int(index)}")
-    raise SceneError("device", f"unknown device {name!r}; use \"auto\", \"cpu\", \"cuda\" or \"cuda:N\"")
+    raise SceneError("device", f'unknown device {name!r}; use "auto", "cpu", "cuda" or "cuda:N"')
 
 
 class Simulator:
@@ -352,4 +352,3 @@ def _check_non_negative(name, value) -> float:
     if not math.isfinite(value) or value < 0.0:
         raise SceneError(name, f"must be a finite number >= 0, got {value}")
     return value
-

@@ -17,10 +17,11 @@ reduces to ``w^2 h^2 + 2 g h < 2 (1 + e)`` (the other two conditions then hold).
     rho(h) = lambda_max( W^1/2 (h^2 K + 2 h C) W^1/2 ) < 2 (1 + exp(-drag h)),      W = M^-1,
 
 i.e. damping limits the step as much as stiffness does: ``2 h C`` is first order in ``h`` and dominates at
-small steps. A Gershgorin bound on ``rho`` (the largest row sum) is safe but loose: it overestimates a
-regular grid's ``lambda_max`` by about a quarter. Here ``rho`` is estimated by Lanczos iteration on the
-actual operator, matrix-free on the model's device: within a fraction of a percent after a few dozen
-matrix-vector products, approaching from below. Pinned particles (``W = 0``) drop out.
+small steps. A Gershgorin bound on ``rho`` (the largest absolute row sum) is safe but loose: on Warp's
+reference cloth it is 39% above ``lambda_max`` and would demand 13 substeps where 10 are stable. Here
+``rho`` is estimated by Lanczos iteration on the actual operator, matrix-free on the model's device: on
+that cloth within 0.02% of a dense eigen-solve after a few dozen matrix-vector products, approaching
+from below. Pinned particles (``W = 0``) drop out.
 
 The largest stable substep ``h_max`` solves ``rho(h) = 2 (1 + exp(-drag h))``; it is found from the bound
 ``rho(h) <= h^2 lambda_max(K~) + 2 h lambda_max(C~)`` and a few secant refinements on ``rho(h)`` itself.
@@ -84,7 +85,7 @@ class StabilityReport:
             raise StabilityError(
                 f"substeps = {substeps} is beyond the explicit stability limit: dt = "
                 f"{self.frame_dt / substeps * 1e3:.4g} ms > {self.h_max * 1e3:.4g} ms; at least {self.min_substeps} "
-                f"substeps per frame are needed (use substeps = \"auto\", lower ke/kd, or pass allow_unstable)"
+                f'substeps per frame are needed (use substeps = "auto", lower ke/kd, or pass allow_unstable)'
             )
 
 
@@ -118,7 +119,17 @@ class _Operator:
         wp.launch(
             apply_spring_operator,
             dim=m.spring_count,
-            inputs=[m.spring_indices, m.spring_material, m.material_ke, m.material_kd, m.particle_sqrt_inv_mass, self.q, a, b, x],
+            inputs=[
+                m.spring_indices,
+                m.spring_material,
+                m.material_ke,
+                m.material_kd,
+                m.particle_sqrt_inv_mass,
+                self.q,
+                a,
+                b,
+                x,
+            ],
             outputs=[y],
             device=m.device,
         )
@@ -137,7 +148,13 @@ class _Operator:
         for k in range(LANCZOS_STEPS):
             self.apply(a, b, self.v, self.w)
             alpha = linalg.dot(self.w, self.v, self.scratch)
-            wp.launch(linalg.lanczos_orthogonalize, dim=self.w.shape[0], inputs=[self.v, self.v_prev, alpha, beta], outputs=[self.w], device=d)
+            wp.launch(
+                linalg.lanczos_orthogonalize,
+                dim=self.w.shape[0],
+                inputs=[self.v, self.v_prev, alpha, beta],
+                outputs=[self.w],
+                device=d,
+            )
             alphas.append(alpha)
             beta = math.sqrt(max(linalg.dot(self.w, self.w, self.scratch), 0.0))
             if k % 5 == 4 or beta <= 1e-30:

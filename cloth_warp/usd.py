@@ -45,7 +45,16 @@ class UsdWriter:
             between a flat file and clips.
     """
 
-    def __init__(self, path, model, *, fps: float, spacing=(0.0, 0.0, 0.0), chunk_frames: int | None = None, total_frames: int | None = None):
+    def __init__(
+        self,
+        path,
+        model,
+        *,
+        fps: float,
+        spacing=(0.0, 0.0, 0.0),
+        chunk_frames: int | None = None,
+        total_frames: int | None = None,
+    ):
         from pxr import Sdf, Usd, UsdGeom
 
         self.path = os.fspath(path)
@@ -78,7 +87,10 @@ class UsdWriter:
             root = "/World" if model.world_count == 1 else f"/World/copy_{w:04d}"
             self.mesh_paths.append([f"{root}/{_prim_name(c.name)}" for c in model.cloths])
         self.sphere_paths = [
-            [("/World" if model.world_count == 1 else f"/World/copy_{w:04d}") + f"/sphere_{k}" for k in range(model.spheres_per_world)]
+            [
+                ("/World" if model.world_count == 1 else f"/World/copy_{w:04d}") + f"/sphere_{k}"
+                for k in range(model.spheres_per_world)
+            ]
             for w in range(model.world_count)
         ]
         self.moving_spheres = [s.moves for s in model.spheres]
@@ -118,7 +130,9 @@ class UsdWriter:
             for k, c in enumerate(m.cloths):
                 mesh = UsdGeom.Mesh.Define(stage, self.mesh_paths[w][k])
                 mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(c.triangles), 3, np.int32)))
-                mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(np.ascontiguousarray(c.triangles.ravel(), np.int32)))
+                mesh.CreateFaceVertexIndicesAttr(
+                    Vt.IntArray.FromNumpy(np.ascontiguousarray(c.triangles.ravel(), np.int32))
+                )
                 mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
                 mesh.CreateDoubleSidedAttr(True)
                 mesh.CreateDisplayColorAttr([Gf.Vec3f(*colors[k % len(colors)])])
@@ -153,7 +167,9 @@ class UsdWriter:
         mesh.CreateExtentAttr(Vt.Vec3fArray.FromNumpy(_extent(corners)))
         mesh.CreateFaceVertexCountsAttr([4])
         # Wound so that the face normal is the plane normal.
-        order = [0, 1, 2, 3] if np.dot(np.cross(corners[1] - corners[0], corners[2] - corners[0]), n) > 0 else [0, 3, 2, 1]
+        order = (
+            [0, 1, 2, 3] if np.dot(np.cross(corners[1] - corners[0], corners[2] - corners[0]), n) > 0 else [0, 3, 2, 1]
+        )
         mesh.CreateFaceVertexIndicesAttr(order)
         mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
         mesh.CreateDisplayColorAttr([Gf.Vec3f(0.75, 0.75, 0.7)])
@@ -189,7 +205,9 @@ class UsdWriter:
         meshes, spheres = [], []
         for w in range(m.world_count):
             for k in range(len(m.cloths)):
-                mesh = UsdGeom.Mesh(stage.GetPrimAtPath(self.mesh_paths[w][k]) or stage.OverridePrim(self.mesh_paths[w][k]))
+                mesh = UsdGeom.Mesh(
+                    stage.GetPrimAtPath(self.mesh_paths[w][k]) or stage.OverridePrim(self.mesh_paths[w][k])
+                )
                 meshes.append((w, m.cloths[k], mesh.CreatePointsAttr(), mesh.CreateExtentAttr()))
             for k, moving in enumerate(self.moving_spheres):
                 if moving:
@@ -202,7 +220,7 @@ class UsdWriter:
 
     def write_frame(self, time_code: int, positions: np.ndarray, sphere_centers=None):
         """Adds one time sample: ``positions`` of shape (particle_count, 3); ``sphere_centers``, one list of
-        centres per world, is needed when a sphere moves."""
+        centres per world, defaults to the spheres' keyframed paths."""
         from pxr import Gf, Vt
 
         if self._closed:
@@ -222,7 +240,10 @@ class UsdWriter:
             points.Set(Vt.Vec3fArray.FromNumpy(pts), time_code)
             extent.Set(Vt.Vec3fArray.FromNumpy(_extent(pts)), time_code)
         for w, k, attr in spheres:
-            attr.Set(Gf.Vec3d(*sphere_centers[w][k]), time_code)
+            center = (
+                sphere_centers[w][k] if sphere_centers is not None else m.spheres[k].center_at(time_code / self.fps)
+            )
+            attr.Set(Gf.Vec3d(*center), time_code)
         if self.first_time is None:
             self.first_time = time_code
         self.last_time = time_code
@@ -306,7 +327,9 @@ def check_output_path(path) -> str:
     path = os.fspath(path)
     ext = os.path.splitext(path)[1].lower()
     if ext not in (".usd", ".usda", ".usdc"):
-        raise SceneError("out", f"unsupported output extension {ext or '(none)'!r} in {path!r}; use .usda, .usdc or .usd")
+        raise SceneError(
+            "out", f"unsupported output extension {ext or '(none)'!r} in {path!r}; use .usda, .usdc or .usd"
+        )
     folder = os.path.dirname(os.path.abspath(path))
     if not os.path.isdir(folder):
         raise SceneError("out", f"folder {os.path.dirname(path) or '.'!r} of {path!r} does not exist")
@@ -317,7 +340,9 @@ def check_output_path(path) -> str:
     return path
 
 
-def simulate_to_usd(sim, path, frames: int, *, progress: bool = False, chunk_frames: int | None = None, spacing=(0.0, 0.0, 0.0)) -> str:
+def simulate_to_usd(
+    sim, path, frames: int, *, progress: bool = False, chunk_frames: int | None = None, spacing=(0.0, 0.0, 0.0)
+) -> str:
     """Simulates ``frames`` frames with ``sim`` and streams them to ``path``; returns the written path.
 
     The file holds the current state at time code ``sim.frame`` and each following frame. If the run

@@ -1,20 +1,22 @@
 """Sphere and plane collisions, resolved on every substep after integration.
 
 A particle closer to a collider than its thickness is pushed out to the surface plus the thickness. The
-push moves the position only; the velocity ``v = dq/dt`` (relative to the collider's own velocity) then
-loses its inward normal part, which comes back scaled by ``restitution``, and its tangential part is cut by
-Coulomb friction: at most ``friction`` times the normal velocity change. A few passes over all colliders
-let a particle caught between two of them (a corner of the box, a sphere resting on the floor) end the
-substep outside both.
+push moves the position only, so penetration never turns into bounce energy; the velocity ``v = dq/dt``
+(relative to the collider's own velocity) then loses its inward normal part, which comes back scaled by
+``restitution``, and its tangential part is cut by Coulomb friction: at most ``friction`` times the normal
+velocity change. Friction also acts on the position: the tangential slip of the substep is undone up to
+``friction`` times the push, which is what lets cloth rest on a slope or a sphere without creeping. A few
+passes of response, and a last one of pure projection, let a particle caught between two colliders (a
+corner of the box) end the substep outside both.
 """
 
 import warp as wp
 
 wp.set_module_options({"enable_backward": False})
 
-# Passes over all colliders per substep. One suffices for a single collider; corners of the box and a
-# sphere touching a plane need a second, the third is margin.
-COLLISION_PASSES = 3
+# Passes of contact response over all colliders per substep. One suffices for a single collider; corners
+# of the box and a sphere touching a plane need a second. A final pass only projects.
+COLLISION_PASSES = 2
 
 
 @wp.func
@@ -28,13 +30,19 @@ def contact_response(
     restitution: float,
     dt: float,
 ):
-    q_new = q + normal * depth
     v = dq / dt - collider_velocity
     vn = wp.dot(v, normal)
+    vt = v - normal * vn
+    vt_len = wp.length(vt)
+    # Static friction at the position level: the tangential slip of this substep is undone up to
+    # friction times the normal push, or a resting particle would creep by a_t dt^2 every substep.
+    slip = vt_len * dt
+    q_new = q + normal * depth
+    if slip > 0.0:
+        q_new = q_new - vt * (dt * wp.min(1.0, friction * depth / slip))
     if vn < 0.0:
-        vt = v - normal * vn
+        # Kinetic friction at the velocity level: at most friction times the normal velocity change.
         dvn = -(1.0 + restitution) * vn
-        vt_len = wp.length(vt)
         if vt_len > 0.0:
             vt = vt * wp.max(0.0, 1.0 - friction * dvn / vt_len)
         v = vt - normal * (restitution * vn)
@@ -100,6 +108,23 @@ def collide_particles(
                 q, dq = contact_response(
                     q, dq, n, r - height, wp.vec3(0.0), plane_friction[p], plane_restitution[p], dt
                 )
+
+    # Friction against one wall moves a particle along it, possibly into a neighbouring wall: a last pass
+    # of pure projection guarantees that the substep ends outside every collider.
+    for k in range(spheres_per_world):
+        s = world * spheres_per_world + k
+        c = sphere_center_start[s] + (sphere_center_end[s] - sphere_center_start[s]) * alpha
+        offset = q - c
+        dist = wp.length(offset)
+        reach = sphere_radius[s] + r
+        if dist < reach and dist > 0.0:
+            q = c + offset * (reach / dist)
+    for k in range(planes_per_world):
+        pl = plane[world * planes_per_world + k]
+        n = wp.vec3(pl[0], pl[1], pl[2])
+        height = wp.dot(q, n) - pl[3]
+        if height < r:
+            q = q + n * (r - height)
 
     particle_q[tid] = q
     particle_dq[tid] = dq
