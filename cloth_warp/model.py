@@ -79,6 +79,32 @@ class Model:
         self.material_ke = wp.array(self.material_ke_host, dtype=float, device=d)
         self.material_kd = wp.array(self.material_kd_host, dtype=float, device=d)
 
+        self._adjacency = None
+
+    @property
+    def adjacency(self):
+        """Per-particle spring lists of world 0 (built on first use), for the gather kernels."""
+        if self._adjacency is None:
+            from .kernels.fused import Adjacency
+
+            n, s = self.particles_per_world, self.springs_per_world
+            pairs = self.spring_indices_host[:s].astype(np.int64)
+            rest = self.spring_rest_length.numpy()[:s]
+            material = self.spring_material_host[:s]
+            # Each spring appears in the rows of both its particles.
+            owner = np.concatenate([pairs[:, 0], pairs[:, 1]])
+            other = np.concatenate([pairs[:, 1], pairs[:, 0]])
+            order = np.argsort(owner, kind="stable")
+            counts = np.bincount(owner, minlength=n)
+            adj = Adjacency()
+            d = self.device
+            adj.offsets = wp.array(np.concatenate([[0], np.cumsum(counts)]).astype(np.int32), dtype=int, device=d)
+            adj.neighbor = wp.array(other[order].astype(np.int32), dtype=int, device=d)
+            adj.rest = wp.array(np.tile(rest, 2)[order].astype(np.float32), dtype=float, device=d)
+            adj.material = wp.array(np.tile(material, 2)[order].astype(np.int32), dtype=int, device=d)
+            self._adjacency = adj
+        return self._adjacency
+
     # ------------------------------------------------------------------------------------------------
 
     def cloth_index(self, name: str) -> int:
@@ -165,3 +191,21 @@ class Control:
         self.plane = wp.zeros(npl, dtype=wp.vec4, device=d)
         self.plane_friction = wp.zeros(npl, dtype=float, device=d)
         self.plane_restitution = wp.zeros(npl, dtype=float, device=d)
+
+        from .kernels.collide import Colliders
+
+        self.colliders = Colliders()
+        self.colliders.spheres_per_world = model.spheres_per_world
+        self.colliders.planes_per_world = model.planes_per_world
+        for name in (
+            "sphere_center_start",
+            "sphere_center_end",
+            "sphere_radius",
+            "sphere_friction",
+            "sphere_restitution",
+            "plane",
+            "plane_friction",
+            "plane_restitution",
+        ):
+            setattr(self.colliders, name, getattr(self, name))
+        """All collider arrays in one struct, the form the kernels take."""

@@ -20,6 +20,7 @@ from .builder import SPRING_KINDS, ModelBuilder
 from .errors import SceneError, SimulationError
 from .kernels import linalg
 from .kernels.collide import launch_collide
+from .kernels.fused import launch_step_gather, simulate_frame_serial
 from .kernels.integrate import launch_find_bad_particle, launch_integrate
 from .kernels.springs import launch_eval_springs
 from .model import Model
@@ -61,7 +62,14 @@ class Simulator:
         drag: air drag rate [1/s].
         allow_unstable: accept an explicit ``substeps`` beyond the stability limit.
         use_graph: capture a frame's substeps in a CUDA graph (CUDA devices only).
+        method: how a substep is computed: ``"atomic"`` (per-spring forces with atomics, then integration
+            and collisions: three launches a substep, the reference design), ``"gather"`` (one fused launch
+            a substep, deterministic), ``"block"`` (CUDA, worlds of at most 1024 particles: a whole frame in
+            one launch), ``"serial"`` (CPU: a whole frame in one launch), or ``"auto"``: ``block`` or
+            ``gather`` on CUDA, ``serial`` on the CPU. All compute the same forces.
     """
+
+    METHODS = ("auto", "atomic", "gather", "block", "serial")
 
     def __init__(
         self,
@@ -73,6 +81,7 @@ class Simulator:
         drag: float = 0.0,
         allow_unstable: bool = False,
         use_graph: bool = True,
+        method: str = "auto",
     ):
         self.model = model
         self.device = model.device
@@ -80,6 +89,7 @@ class Simulator:
         self.frame_dt = 1.0 / self.fps
         self.allow_unstable = allow_unstable
         self.use_graph = use_graph and self.device.is_cuda
+        self.method = self._pick_method(method)
         self.control = model.control()
         self.states = [model.state(), model.state()]
         self.cur = 0
@@ -103,6 +113,25 @@ class Simulator:
         self.report = self._analyze()
         self._set_substeps(self._pick_substeps(self.report))
         self.states[0].set_velocity(model.initial_velocity, self.dt)
+
+    def _pick_method(self, method: str) -> str:
+        from .kernels.block import MAX_BLOCK
+
+        if method not in self.METHODS:
+            raise SceneError("method", f"must be one of {', '.join(self.METHODS)}, got {method!r}")
+        fits = self.model.particles_per_world <= MAX_BLOCK
+        if method == "auto":
+            if self.device.is_cuda:
+                return "block" if fits else "gather"
+            return "serial"
+        if method == "block" and not (self.device.is_cuda and fits):
+            raise SceneError(
+                "method", f"'block' needs a CUDA device and at most {MAX_BLOCK} particles a world "
+                f"(device {self.device}, {self.model.particles_per_world} particles)"
+            )
+        if method == "serial" and self.device.is_cuda:
+            raise SceneError("method", "'serial' runs on the CPU device only")
+        return method
 
     @classmethod
     def from_scene(cls, scene: Scene, *, device=None, worlds: int = 1, **kwargs) -> Simulator:
@@ -164,13 +193,53 @@ class Simulator:
 
     def _substep_loop(self):
         m, c, dt, n = self.model, self.control, self.dt, self.substeps
-        for k in range(n):
-            s_in, s_out = self.states[self.cur], self.states[1 - self.cur]
-            launch_eval_springs(m, s_in, dt)
-            launch_integrate(m, c, s_in, s_out, dt)
-            launch_collide(m, c, s_out, (k + 1) / n, self.frame_dt, dt)
-            self.cur = 1 - self.cur
+        if self.method in ("block", "serial"):
+            self._launch_frame()
+        else:
+            for k in range(n):
+                s_in, s_out = self.states[self.cur], self.states[1 - self.cur]
+                if self.method == "atomic":
+                    launch_eval_springs(m, s_in, dt)
+                    launch_integrate(m, c, s_in, s_out, dt)
+                    launch_collide(m, c, s_out, (k + 1) / n, self.frame_dt, dt)
+                else:
+                    launch_step_gather(m, c, s_in, s_out, (k + 1) / n, self.frame_dt, dt)
+                self.cur = 1 - self.cur
         launch_find_bad_particle(m, self.states[self.cur], dt, self._first_bad)
+
+    def _launch_frame(self):
+        """All substeps of a frame in one launch; the states alternate exactly as one launch a substep."""
+        m, c, n = self.model, self.control, self.substeps
+        a, b = self.states[self.cur], self.states[1 - self.cur]
+        if self.method == "block":
+            from .kernels.block import simulate_frame_block
+
+            block = max(32, -(-m.particles_per_world // 32) * 32)
+            wp.launch(
+                simulate_frame_block,
+                dim=m.world_count * block,
+                block_dim=block,
+                inputs=[
+                    m.adjacency, m.material_ke, m.material_kd, m.particle_inv_mass, m.particle_radius,
+                    m.particles_per_world, m.materials_per_world, block, c.world_gravity, c.world_drag,
+                    c.colliders, n, self.frame_dt, a.particle_q, a.particle_dq, b.particle_q, b.particle_dq,
+                ],
+                device=self.device,
+            )  # fmt: skip
+        else:
+            wp.launch(
+                simulate_frame_serial,
+                dim=1,
+                inputs=[
+                    m.spring_indices, m.spring_rest_length, m.spring_material, m.material_ke, m.material_kd,
+                    m.particle_inv_mass, m.particle_radius, m.particle_world, c.world_gravity, c.world_drag,
+                    c.colliders, n, self.frame_dt, a.particle_q, a.particle_dq, b.particle_q, b.particle_dq,
+                    a.particle_f,
+                ],
+                device=self.device,
+            )  # fmt: skip
+        if n % 2:
+            self.cur = 1 - self.cur
 
     def step(self, frames: int = 1):
         """Advances ``frames`` frames. Raises :class:`SimulationError` when the state turns non-finite."""

@@ -49,23 +49,97 @@ def contact_response(
     return q_new, (v + collider_velocity) * dt
 
 
-@wp.kernel
+@wp.struct
+class Colliders:
+    """Every collider of every world, as one kernel argument (see :class:`cloth_warp.model.Control`)."""
+
+    spheres_per_world: int
+    planes_per_world: int
+    sphere_center_start: wp.array[wp.vec3]
+    sphere_center_end: wp.array[wp.vec3]
+    sphere_radius: wp.array[float]
+    sphere_friction: wp.array[float]
+    sphere_restitution: wp.array[float]
+    plane: wp.array[wp.vec4]
+    plane_friction: wp.array[float]
+    plane_restitution: wp.array[float]
+
+
+@wp.func
+def resolve_collisions(
+    colliders: Colliders,
+    q: wp.vec3,
+    dq: wp.vec3,
+    r: float,
+    world: int,
+    alpha: float,
+    frame_dt: float,
+    dt: float,
+):
+    """Contact response against all colliders of ``world``; ``alpha`` is the end of the substep as a
+    fraction of the frame, over which sphere centres move linearly."""
+    ns = colliders.spheres_per_world
+    npl = colliders.planes_per_world
+    for _p in range(COLLISION_PASSES):
+        for k in range(ns):
+            s = world * ns + k
+            c0 = colliders.sphere_center_start[s]
+            c1 = colliders.sphere_center_end[s]
+            c = c0 + (c1 - c0) * alpha
+            offset = q - c
+            dist = wp.length(offset)
+            reach = colliders.sphere_radius[s] + r
+            if dist < reach:
+                n = wp.vec3(0.0, 1.0, 0.0)
+                if dist > 0.0:
+                    n = offset / dist
+                q, dq = contact_response(
+                    q,
+                    dq,
+                    n,
+                    reach - dist,
+                    (c1 - c0) / frame_dt,
+                    colliders.sphere_friction[s],
+                    colliders.sphere_restitution[s],
+                    dt,
+                )
+        for k in range(npl):
+            p = world * npl + k
+            pl = colliders.plane[p]
+            n = wp.vec3(pl[0], pl[1], pl[2])
+            height = wp.dot(q, n) - pl[3]
+            if height < r:
+                q, dq = contact_response(
+                    q, dq, n, r - height, wp.vec3(0.0), colliders.plane_friction[p], colliders.plane_restitution[p], dt
+                )
+
+    # Friction against one wall moves a particle along it, possibly into a neighbouring wall: a last pass
+    # of pure projection guarantees that the substep ends outside every collider.
+    for k in range(ns):
+        s = world * ns + k
+        c = colliders.sphere_center_start[s] + (colliders.sphere_center_end[s] - colliders.sphere_center_start[s]) * alpha
+        offset = q - c
+        dist = wp.length(offset)
+        reach = colliders.sphere_radius[s] + r
+        if dist < reach and dist > 0.0:
+            q = c + offset * (reach / dist)
+    for k in range(npl):
+        pl = colliders.plane[world * npl + k]
+        n = wp.vec3(pl[0], pl[1], pl[2])
+        height = wp.dot(q, n) - pl[3]
+        if height < r:
+            q = q + n * (r - height)
+    return q, dq
+
+
+@wp.kernel(grid_stride=False)
 def collide_particles(
     # Model:
     particle_inv_mass: wp.array[float],
     particle_radius: wp.array[float],
     particle_world: wp.array[int],
-    spheres_per_world: int,
-    planes_per_world: int,
     # Control:
-    sphere_center_start: wp.array[wp.vec3],
-    sphere_center_end: wp.array[wp.vec3],
-    sphere_radius: wp.array[float],
-    sphere_friction: wp.array[float],
-    sphere_restitution: wp.array[float],
-    plane: wp.array[wp.vec4],
-    plane_friction: wp.array[float],
-    plane_restitution: wp.array[float],
+    colliders: Colliders,
     # Scalars:
     alpha: float,
     frame_dt: float,
@@ -77,55 +151,9 @@ def collide_particles(
     tid = wp.tid()
     if particle_inv_mass[tid] == 0.0:
         return
-    q = particle_q[tid]
-    dq = particle_dq[tid]
-    r = particle_radius[tid]
-    world = particle_world[tid]
-
-    for _p in range(COLLISION_PASSES):
-        for k in range(spheres_per_world):
-            s = world * spheres_per_world + k
-            c0 = sphere_center_start[s]
-            c1 = sphere_center_end[s]
-            # The centre moves linearly over the frame; alpha is the end of this substep in [0, 1].
-            c = c0 + (c1 - c0) * alpha
-            offset = q - c
-            dist = wp.length(offset)
-            reach = sphere_radius[s] + r
-            if dist < reach:
-                n = wp.vec3(0.0, 1.0, 0.0)
-                if dist > 0.0:
-                    n = offset / dist
-                q, dq = contact_response(
-                    q, dq, n, reach - dist, (c1 - c0) / frame_dt, sphere_friction[s], sphere_restitution[s], dt
-                )
-        for k in range(planes_per_world):
-            p = world * planes_per_world + k
-            pl = plane[p]
-            n = wp.vec3(pl[0], pl[1], pl[2])
-            height = wp.dot(q, n) - pl[3]
-            if height < r:
-                q, dq = contact_response(
-                    q, dq, n, r - height, wp.vec3(0.0), plane_friction[p], plane_restitution[p], dt
-                )
-
-    # Friction against one wall moves a particle along it, possibly into a neighbouring wall: a last pass
-    # of pure projection guarantees that the substep ends outside every collider.
-    for k in range(spheres_per_world):
-        s = world * spheres_per_world + k
-        c = sphere_center_start[s] + (sphere_center_end[s] - sphere_center_start[s]) * alpha
-        offset = q - c
-        dist = wp.length(offset)
-        reach = sphere_radius[s] + r
-        if dist < reach and dist > 0.0:
-            q = c + offset * (reach / dist)
-    for k in range(planes_per_world):
-        pl = plane[world * planes_per_world + k]
-        n = wp.vec3(pl[0], pl[1], pl[2])
-        height = wp.dot(q, n) - pl[3]
-        if height < r:
-            q = q + n * (r - height)
-
+    q, dq = resolve_collisions(
+        colliders, particle_q[tid], particle_dq[tid], particle_radius[tid], particle_world[tid], alpha, frame_dt, dt
+    )
     particle_q[tid] = q
     particle_dq[tid] = dq
 
@@ -141,16 +169,7 @@ def launch_collide(model, control, state, alpha: float, frame_dt: float, dt: flo
             model.particle_inv_mass,
             model.particle_radius,
             model.particle_world,
-            model.spheres_per_world,
-            model.planes_per_world,
-            control.sphere_center_start,
-            control.sphere_center_end,
-            control.sphere_radius,
-            control.sphere_friction,
-            control.sphere_restitution,
-            control.plane,
-            control.plane_friction,
-            control.plane_restitution,
+            control.colliders,
             alpha,
             frame_dt,
             dt,

@@ -11,7 +11,7 @@ import warp as wp
 wp.set_module_options({"enable_backward": False})
 
 
-@wp.kernel
+@wp.kernel(grid_stride=False)
 def integrate_verlet(
     # Model:
     particle_inv_mass: wp.array[float],
@@ -41,7 +41,11 @@ def integrate_verlet(
 
     world = particle_world[tid]
     a = f * w + world_gravity[world]
-    dq = particle_dq_in[tid] * wp.exp(-world_drag[world] * dt) + a * (dt * dt)
+    decay = 1.0
+    drag = world_drag[world]
+    if drag > 0.0:  # exp costs as much as the rest of this kernel on the CPU; skip it without drag
+        decay = wp.exp(-drag * dt)
+    dq = particle_dq_in[tid] * decay + a * (dt * dt)
     particle_q_out[tid] = q + dq
     particle_dq_out[tid] = dq
 
@@ -73,7 +77,7 @@ def launch_integrate(model, control, state_in, state_out, dt: float):
 RUNAWAY_SPEED = 1.0e4
 
 
-@wp.kernel
+@wp.kernel(grid_stride=False)
 def find_bad_particle(
     # State in:
     particle_q: wp.array[wp.vec3],

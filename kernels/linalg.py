@@ -5,7 +5,7 @@ import warp as wp
 wp.set_module_options({"enable_backward": False})
 
 
-@wp.kernel
+@wp.kernel(grid_stride=False)
 def dot_vec3(
     # In:
     a: wp.array[wp.vec3],
@@ -17,7 +17,7 @@ def dot_vec3(
     wp.atomic_add(result, 0, wp.dot(a[tid], b[tid]))
 
 
-@wp.kernel
+@wp.kernel(grid_stride=False)
 def lanczos_orthogonalize(
     # In:
     v: wp.array[wp.vec3],
@@ -31,7 +31,7 @@ def lanczos_orthogonalize(
     w[tid] = w[tid] - alpha * v[tid] - beta * v_prev[tid]
 
 
-@wp.kernel
+@wp.kernel(grid_stride=False)
 def scale_vec3(
     # In:
     x: wp.array[wp.vec3],

@@ -47,7 +47,7 @@ def test_install_gives_cloth_warp_kernels(tmp_path, editable):
     ).stdout.strip()
     outer = [sysconfig.get_paths()["purelib"], *site.getsitepackages()]
     with open(os.path.join(purelib, "outer.pth"), "w") as f:
-        f.write("\n".join(p for p in outer if ROOT not in p))
+        f.write("\n".join(outer))
     args = [str(python), "-m", "pip", "install", "-q", "--no-deps", "--no-build-isolation", "--no-index"]
     result = subprocess.run(args + (["-e", ROOT] if editable else [ROOT]), capture_output=True, text=True)
     assert result.returncode == 0, result.stderr

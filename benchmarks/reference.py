@@ -1,0 +1,102 @@
+"""Warp's own mass-spring cloth benchmark, the reference that every performance claim is measured against.
+
+warp-lang ships it in ``warp/examples/benchmarks``: ``benchmark_cloth.py`` builds the cloth (but runs the
+whole benchmark at import, so only its ``Cloth`` class is taken, from its source) and
+``benchmark_cloth_warp.py`` (and the PyTorch, JAX and CuPy variants) integrate it. Importing
+``benchmark_cloth_warp`` clears Warp's kernel cache: :func:`load_integrators` must run before any of our
+kernels are compiled.
+"""
+
+from __future__ import annotations
+
+import ast
+import importlib
+import os
+import sys
+from types import SimpleNamespace
+
+import numpy as np
+
+# The reference cloth: spacing 0.1 m, ke 1000 for all three spring kinds, kd 10, 0.1 kg a particle, the
+# two corners of the first row pinned, 16 substeps a 60 Hz frame, gravity -9.81, no collisions.
+SPACING = 0.1
+KE = 1000.0
+KD = 10.0
+PARTICLE_MASS = 0.1
+SUBSTEPS = 16
+FPS = 60.0
+GRAVITY = (0.0, -9.81, 0.0)
+
+
+def _examples_dir() -> str:
+    import warp
+
+    return os.path.join(os.path.dirname(warp.__file__), "examples", "benchmarks")
+
+
+def reference_cloth_class():
+    """The ``Cloth`` class of Warp's ``benchmark_cloth.py``, without running that script."""
+    path = os.path.join(_examples_dir(), "benchmark_cloth.py")
+    tree = ast.parse(open(path).read(), path)
+    node = next(n for n in tree.body if isinstance(n, ast.ClassDef) and n.name == "Cloth")
+    namespace = {"np": np}
+    exec(compile(ast.Module([node], []), path, "exec"), namespace)
+    return namespace["Cloth"]
+
+
+def make_reference_cloth(dim: int, copies: int = 1):
+    """The reference cloth of ``dim`` x ``dim`` particles; ``copies`` > 1 concatenates disjoint copies
+    (the reference has no batches: this is how its kernels would run a batch, in the same launches)."""
+    Cloth = reference_cloth_class()
+    c = Cloth(
+        lower=(0.0, 0.0, 0.0),
+        dx=dim,
+        dy=dim,
+        radius=SPACING,
+        stretch_stiffness=KE,
+        bend_stiffness=KE,
+        shear_stiffness=KE,
+        mass=PARTICLE_MASS,
+        fix_corners=True,
+    )
+    if copies == 1:
+        return c
+    n = c.num_particles
+    return SimpleNamespace(
+        positions=np.tile(c.positions, (copies, 1)),
+        velocities=np.tile(c.velocities, (copies, 1)),
+        inv_masses=np.tile(c.inv_masses, copies),
+        spring_indices=np.concatenate([c.spring_indices + k * n for k in range(copies)]).astype(np.int32),
+        spring_lengths=np.tile(c.spring_lengths, copies),
+        spring_stiffness=np.tile(c.spring_stiffness, copies),
+        spring_damping=np.tile(c.spring_damping, copies),
+        num_particles=n * copies,
+        num_springs=c.num_springs * copies,
+        num_tris=c.num_tris * copies,
+    )
+
+
+def load_integrators(device_is_cuda: bool) -> dict:
+    """Integrator factories by name: ``warp`` always; ``pytorch``, ``jax``, ``cupy`` where importable."""
+    sys.path.insert(0, _examples_dir())
+    factories = {}
+    warp_ref = importlib.import_module("benchmark_cloth_warp")  # clears the kernel cache: first
+    factories["warp"] = lambda cloth, device: warp_ref.WpIntegrator(cloth, device)
+    if device_is_cuda:
+        for name, module, cls in (
+            ("pytorch", "benchmark_cloth_pytorch", "TrIntegrator"),
+            ("jax", "benchmark_cloth_jax", "JxIntegrator"),
+            ("cupy", "benchmark_cloth_cupy", "CpIntegrator"),
+        ):
+            try:
+                if name == "jax":
+                    os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
+                mod = importlib.import_module(module)
+            except Exception:  # noqa: BLE001 - not installed here: that reference is skipped
+                continue
+            klass = getattr(mod, cls)
+            if name == "pytorch":
+                factories[name] = lambda cloth, device, klass=klass: klass(cloth, "cuda")
+            else:
+                factories[name] = lambda cloth, device, klass=klass: klass(cloth)
+    return factories

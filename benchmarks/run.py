@@ -1,0 +1,264 @@
+"""Benchmarks of cloth_warp against Warp's own cloth benchmark, side by side in one run.
+
+    python -m benchmarks.run --device cpu|cuda [--quick] [--json OUT.jsonl] [--cases NAME,...]
+
+Every case runs Warp's reference cloth (see ``benchmarks/reference.py``) through our simulator and, where a
+reference exists, through the reference integrator, interleaved round by round after a warm-up; JIT
+compilation (and CUDA graph capture) is timed apart. A frame is what the reference's ``simulate`` does:
+16 substeps and a copy of the positions to the host. The table goes to stdout, one JSON object per case
+to ``--json``. Timings are asserted here, never in tests.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import statistics
+import sys
+import tempfile
+import time
+
+from . import reference
+
+
+def _cases(device: str, quick: bool):
+    """(name, grid, batch, collisions, export, references) per case."""
+    if quick:
+        return [
+            ("single-32", 32, 1, False, False, True),
+            ("single-64", 64, 1, False, False, True),
+            ("batch-8x32", 32, 8, False, False, True),
+            ("collide-32", 32, 1, True, False, False),
+            ("export-32", 32, 1, False, True, False),
+        ]
+    cases = [(f"single-{n}", n, 1, False, False, True) for n in (32, 64, 128, 256, 512, 1024)]
+    cases += [("batch-4096x32", 32, 4096, False, False, True), ("batch-256x128", 128, 256, False, False, True)]
+    cases += [
+        ("collide-128", 128, 1, True, False, False),
+        ("collide-1024", 1024, 1, True, False, False),
+        ("collide-4096x32", 32, 4096, True, False, False),
+        ("collide-256x128", 128, 256, True, False, False),
+        ("export-off-256", 256, 1, False, False, False),
+        ("export-256", 256, 1, False, True, False),
+    ]
+    if device == "cpu":
+        cases = [c for c in cases if c[1] * c[1] * c[2] <= 128 * 128]
+    return cases
+
+
+def _our_simulator(device, dim, batch, collisions, method):
+    import cloth_warp as cw
+
+    springs = cw.Springs(ke=reference.KE, kd=reference.KD)
+    size = reference.SPACING * (dim - 1)
+    cloth = cw.Cloth(
+        name="cloth",
+        resolution=(dim, dim),
+        size=(size, size),
+        center=(0.5 * size, 0.0, 0.5 * size),  # the reference's grid starts at the origin
+        mass=reference.PARTICLE_MASS * dim * dim,
+        pin=[[0, 0], [dim - 1, 0]],
+        stretch=springs,
+        shear=springs,
+        bend=springs,
+        thickness=0.0 if not collisions else 0.01,
+    )
+    builder = cw.ModelBuilder()
+    builder.add_cloth(cloth)
+    if collisions:
+        builder.add_sphere(cw.Sphere(center=(0.5 * size, -0.4 * size, 0.5 * size), radius=0.3 * size, friction=0.3))
+        builder.add_plane(cw.Plane(point=(0.0, -size, 0.0), normal=(0.0, 1.0, 0.0), friction=0.5))
+    model = builder.finalize(device, worlds=batch)
+    return cw.Simulator(
+        model, fps=reference.FPS, substeps=reference.SUBSTEPS, gravity=reference.GRAVITY, method=method
+    )
+
+
+def _model_bytes(sim) -> int:
+    """Device bytes of the model, both states, the control and the adjacency."""
+    import warp as wp
+
+    total = 0
+    seen = set()
+    objects = [sim.model, sim.control, sim.control.colliders, *sim.states]
+    if sim.method in ("gather", "block"):
+        objects.append(sim.model.adjacency)
+    for obj in objects:
+        for value in vars(obj).values() if hasattr(obj, "__dict__") else []:
+            if isinstance(value, wp.array) and id(value) not in seen:
+                seen.add(id(value))
+                total += value.capacity
+    if sim.method in ("gather", "block"):
+        adj = sim.model.adjacency
+        total += sum(getattr(adj, f).capacity for f in ("offsets", "neighbor", "rest", "material"))
+    return total
+
+
+class _Ours:
+    def __init__(self, device, dim, batch, collisions, export, method):
+        import warp as wp
+
+        t0 = time.perf_counter()
+        self.sim = _our_simulator(device, dim, batch, collisions, method)
+        self.sim.step()  # compiles and captures
+        wp.synchronize_device(device)
+        self.jit_s = time.perf_counter() - t0
+        n = self.sim.model.particle_count
+        self.host = wp.empty(n, dtype=wp.vec3, device="cpu", pinned=self.sim.device.is_cuda)
+        self.writer = None
+        if export:
+            from cloth_warp.usd import UsdWriter
+
+            self.tmp = tempfile.mkdtemp()
+            self.writer = UsdWriter(os.path.join(self.tmp, "bench.usdc"), self.sim.model, fps=reference.FPS, chunk_frames=64)
+            self.time_code = 0
+
+    def frame(self):
+        import warp as wp
+
+        self.sim.step()
+        wp.copy(self.host, self.sim.state.particle_q)
+        wp.synchronize_device(self.sim.device)
+        if self.writer is not None:
+            self.writer.write_frame(self.time_code, self.host.numpy())
+            self.time_code += 1
+
+    def close(self):
+        if self.writer is not None:
+            import shutil
+
+            self.writer.close()
+            shutil.rmtree(self.tmp, ignore_errors=True)
+
+
+class _Reference:
+    def __init__(self, factory, device, dim, batch):
+        cloth = reference.make_reference_cloth(dim, batch)
+        t0 = time.perf_counter()
+        self.integrator = factory(cloth, device)
+        self.frame()  # the reference script's own warm-up never runs (it sits after a raise): warm up here
+        self.jit_s = time.perf_counter() - t0
+
+    def frame(self):
+        self.integrator.simulate(1.0 / reference.FPS, reference.SUBSTEPS)
+
+
+def _time(runner, frames: int) -> float:
+    t0 = time.perf_counter()
+    for _ in range(frames):
+        runner.frame()
+    return (time.perf_counter() - t0) / frames
+
+
+def run_case(case, device, factories, rounds, target_s, method="auto"):
+    name, dim, batch, collisions, export, with_refs = case
+    ours = _Ours(device, dim, batch, collisions, export, method)
+    refs = {}
+    if with_refs:
+        for ref_name, factory in factories.items():
+            if ref_name != "warp" and (dim > 128 or batch > 1):
+                continue  # the array-library references take seconds a frame there
+            refs[ref_name] = _Reference(factory, device, dim, batch)
+    # Frames per timing: enough for about target_s each, from one warm frame.
+    warm = _time(ours, 1)
+    frames = max(3, min(2000, int(target_s / max(warm, 1e-6))))
+    ref_frames = {k: max(2, min(2000, int(target_s / max(_time(r, 1), 1e-6)))) for k, r in refs.items()}
+    times = {"ours": []}
+    times.update({k: [] for k in refs})
+    for _ in range(rounds):  # interleaved
+        times["ours"].append(_time(ours, frames))
+        for k, r in refs.items():
+            times[k].append(_time(r, ref_frames[k]))
+    ours.close()
+
+    import warp as wp
+
+    sim = ours.sim
+    dev = wp.get_device(device)
+    frame_s = statistics.median(times["ours"])
+    model_bytes = _model_bytes(sim)
+    record = {
+        "case": name,
+        "device": str(dev),
+        "gpu": dev.name if dev.is_cuda else None,
+        "date": datetime.date.today().isoformat(),
+        "method": sim.method,
+        "grid": dim,
+        "batch": batch,
+        "collisions": collisions,
+        "export": export,
+        "particles": sim.model.particle_count,
+        "springs": sim.model.spring_count,
+        "substeps": sim.substeps,
+        "frames_timed": frames * rounds,
+        "frame_ms_median": frame_s * 1e3,
+        "frame_ms_all": [t * 1e3 for t in times["ours"]],
+        "particle_substeps_per_s": sim.model.particle_count * sim.substeps / frame_s,
+        "jit_s": ours.jit_s,
+        "bytes_per_particle": model_bytes / sim.model.particle_count,
+        "bytes_per_world": model_bytes / batch,
+    }
+    if "warp" in refs:
+        ref_s = statistics.median(times["warp"])
+        record.update(ref="warp benchmark_cloth_warp.WpIntegrator", ref_frame_ms_median=ref_s * 1e3, speedup=ref_s / frame_s)
+        record["ref_jit_s"] = refs["warp"].jit_s
+    for k in refs:
+        if k != "warp":
+            s = statistics.median(times[k])
+            record[f"{k}_frame_ms_median"] = s * 1e3
+            record[f"speedup_vs_{k}"] = s / frame_s
+    return record
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.run", description=__doc__.splitlines()[0])
+    parser.add_argument("--device", default="cpu", help='"cpu" or "cuda" (cuda:0)')
+    parser.add_argument("--quick", action="store_true", help="a CPU-sized subset, under a minute")
+    parser.add_argument("--json", help="write one JSON object per case to this file (JSON lines)")
+    parser.add_argument("--cases", help="comma-separated case names to run (default: all of the mode)")
+    parser.add_argument("--method", default="auto", help="simulator method for our runs (default auto)")
+    parser.add_argument("--rounds", type=int, help="interleaved timing rounds (default 5, quick 3)")
+    args = parser.parse_args(argv)
+
+    device = "cuda:0" if args.device == "cuda" else args.device
+    is_cuda = device.startswith("cuda")
+    factories = reference.load_integrators(is_cuda)  # before anything of ours compiles (it clears the cache)
+
+    import warp as wp
+
+    wp.config.log_level = wp.LOG_ERROR
+    wp.init()
+    if is_cuda and wp.get_cuda_device_count() == 0:
+        print("benchmarks: no CUDA device on this machine", file=sys.stderr)
+        return 2
+    cases = _cases(device, args.quick)
+    if args.cases:
+        wanted = set(args.cases.split(","))
+        cases = [c for c in cases if c[0] in wanted]
+    rounds = args.rounds or (3 if args.quick else 5)
+    target = 0.15 if args.quick else 0.3
+    out = open(args.json, "w") if args.json else None
+    header = f"{'case':<18}{'particles':>10}{'ms/frame':>10}{'ref ms':>10}{'speedup':>9}{'p-substeps/s':>14}{'jit s':>7}"
+    print(header)
+    for case in cases:
+        record = run_case(case, device, factories, rounds, target, args.method)
+        ref = record.get("ref_frame_ms_median")
+        ref_text = f"{ref:.3f}" if ref else "-"
+        speedup_text = f"{record['speedup']:.2f}x" if ref else "-"
+        print(
+            f"{record['case']:<18}{record['particles']:>10}{record['frame_ms_median']:>10.3f}"
+            f"{ref_text:>10}{speedup_text:>9}{record['particle_substeps_per_s']:>14.3g}{record['jit_s']:>7.1f}",
+            flush=True,
+        )
+        if out:
+            out.write(json.dumps(record) + "\n")
+            out.flush()
+    if out:
+        out.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

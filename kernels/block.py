@@ -1,0 +1,121 @@
+"""A whole frame in one launch on CUDA: one thread block per batch copy ("world").
+
+When a world's particles fit in one thread block (at most 1024, a 32 x 32 cloth), its threads can run
+every substep of a frame without leaving the kernel: each substep gathers forces from one pair of state
+buffers into the other, then the block synchronises (``__syncthreads`` also orders the global-memory
+writes of the block). A frame then costs one launch instead of one per substep, which is what bounds small
+cloths and large batches of them. CUDA only: this module is never loaded on the CPU.
+"""
+
+import warp as wp
+
+from .collide import Colliders
+from .fused import Adjacency, advance_particle, gather_spring_force
+
+wp.set_module_options({"enable_backward": False})
+
+MAX_BLOCK = 1024
+
+
+@wp.func_native("__syncthreads();")
+def sync_block(): ...
+
+
+@wp.func
+def block_substep(
+    adjacency: Adjacency,
+    material_ke: wp.array[float],
+    material_kd: wp.array[float],
+    particle_inv_mass: wp.array[float],
+    particle_radius: wp.array[float],
+    gravity: wp.vec3,
+    drag: float,
+    colliders: Colliders,
+    tid: int,
+    local: int,
+    world: int,
+    particles_per_world: int,
+    materials_per_world: int,
+    q_in: wp.array[wp.vec3],
+    dq_in: wp.array[wp.vec3],
+    alpha: float,
+    frame_dt: float,
+    dt: float,
+    q_out: wp.array[wp.vec3],
+    dq_out: wp.array[wp.vec3],
+):
+    q = q_in[tid]
+    w = particle_inv_mass[tid]
+    if w == 0.0:
+        q_out[tid] = q
+        dq_out[tid] = wp.vec3(0.0)
+    else:
+        dq = dq_in[tid]
+        f = gather_spring_force(
+            adjacency,
+            material_ke,
+            material_kd,
+            q_in,
+            dq_in,
+            local,
+            world * particles_per_world,
+            world * materials_per_world,
+            q,
+            dq,
+            1.0 / dt,
+        )
+        q, dq = advance_particle(q, dq, f, w, gravity, drag, particle_radius[tid], world, colliders, alpha, frame_dt, dt)
+        q_out[tid] = q
+        dq_out[tid] = dq
+    return 0
+
+
+@wp.kernel(grid_stride=False)
+def simulate_frame_block(
+    # Model:
+    adjacency: Adjacency,
+    material_ke: wp.array[float],
+    material_kd: wp.array[float],
+    particle_inv_mass: wp.array[float],
+    particle_radius: wp.array[float],
+    particles_per_world: int,
+    materials_per_world: int,
+    block: int,
+    # Control:
+    world_gravity: wp.array[wp.vec3],
+    world_drag: wp.array[float],
+    colliders: Colliders,
+    # Scalars:
+    substeps: int,
+    frame_dt: float,
+    # State in/out: the frame starts in (q_a, dq_a); odd substeps write (q_b, dq_b), even ones (q_a, dq_a).
+    q_a: wp.array[wp.vec3],
+    dq_a: wp.array[wp.vec3],
+    q_b: wp.array[wp.vec3],
+    dq_b: wp.array[wp.vec3],
+):
+    thread = wp.tid()
+    world = thread // block
+    local = thread - world * block
+    active = local < particles_per_world
+    tid = world * particles_per_world + local
+    gravity = world_gravity[world]
+    drag = world_drag[world]
+    dt = frame_dt / float(substeps)
+    for k in range(substeps):
+        alpha = float(k + 1) / float(substeps)
+        # Every thread of the block reaches every barrier; only those with a particle do work.
+        if active:
+            if k % 2 == 0:
+                block_substep(
+                    adjacency, material_ke, material_kd, particle_inv_mass, particle_radius, gravity, drag,
+                    colliders, tid, local, world, particles_per_world, materials_per_world, q_a, dq_a, alpha,
+                    frame_dt, dt, q_b, dq_b,
+                )  # fmt: skip
+            else:
+                block_substep(
+                    adjacency, material_ke, material_kd, particle_inv_mass, particle_radius, gravity, drag,
+                    colliders, tid, local, world, particles_per_world, materials_per_world, q_b, dq_b, alpha,
+                    frame_dt, dt, q_a, dq_a,
+                )  # fmt: skip
+        sync_block()

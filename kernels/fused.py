@@ -1,0 +1,273 @@
+"""Fused substeps: spring forces, Verlet integration and collisions of a particle in one kernel.
+
+Two designs, because the best one differs per device:
+
+- ``step_gather`` (CUDA, any size): one thread per particle gathers the forces of its own springs from a
+  per-particle adjacency list (so each spring is evaluated twice, by both ends, but there are no atomics
+  and the result is deterministic), integrates and collides: one launch per substep. The adjacency is
+  stored once for world 0; every batch copy reads it with its own particle offset, so a batch costs no
+  extra topology memory or bandwidth.
+- ``simulate_frame_serial`` (CPU): Warp's CPU device runs a kernel on one thread, where launches, not
+  arithmetic, are what the reference pays for at small sizes. This kernel runs a whole frame (all substeps,
+  every spring once, every particle) in one launch, with plain additions instead of atomics.
+
+Both evaluate exactly the force of ``kernels/springs.py`` and the collisions of ``kernels/collide.py``.
+"""
+
+import warp as wp
+
+from .collide import Colliders, resolve_collisions
+from .springs import MIN_SPRING_LENGTH
+
+wp.set_module_options({"enable_backward": False})
+
+
+@wp.struct
+class Adjacency:
+    """Springs seen from each particle of world 0 (compressed rows)."""
+
+    offsets: wp.array[int]
+    """Row starts, shape (particles_per_world + 1,)."""
+    neighbor: wp.array[int]
+    """The other particle of each spring, local to its world."""
+    rest: wp.array[float]
+    """Rest length [m]."""
+    material: wp.array[int]
+    """Material index local to the world."""
+
+
+@wp.func
+def gather_spring_force(
+    adjacency: Adjacency,
+    material_ke: wp.array[float],
+    material_kd: wp.array[float],
+    q_in: wp.array[wp.vec3],
+    dq_in: wp.array[wp.vec3],
+    local: int,
+    base: int,
+    material_base: int,
+    q: wp.vec3,
+    dq: wp.vec3,
+    inv_dt: float,
+):
+    f = wp.vec3(0.0)
+    for k in range(adjacency.offsets[local], adjacency.offsets[local + 1]):
+        j = base + adjacency.neighbor[k]
+        xij = q - q_in[j]
+        length = wp.length(xij)
+        if length >= MIN_SPRING_LENGTH:
+            d = xij / length
+            mat = material_base + adjacency.material[k]
+            vij = (dq - dq_in[j]) * inv_dt
+            f = f - (material_ke[mat] * (length - adjacency.rest[k]) + material_kd[mat] * wp.dot(vij, d)) * d
+    return f
+
+
+@wp.func
+def advance_particle(
+    q: wp.vec3,
+    dq: wp.vec3,
+    f: wp.vec3,
+    w: float,
+    gravity: wp.vec3,
+    drag: float,
+    r: float,
+    world: int,
+    colliders: Colliders,
+    alpha: float,
+    frame_dt: float,
+    dt: float,
+):
+    decay = 1.0
+    if drag > 0.0:  # exp is a measurable share of a CPU substep; skip it without drag
+        decay = wp.exp(-drag * dt)
+    dq_new = dq * decay + (f * w + gravity) * (dt * dt)
+    return resolve_collisions(colliders, q + dq_new, dq_new, r, world, alpha, frame_dt, dt)
+
+
+@wp.kernel(grid_stride=False)
+def step_gather(
+    # Model:
+    adjacency: Adjacency,
+    material_ke: wp.array[float],
+    material_kd: wp.array[float],
+    particle_inv_mass: wp.array[float],
+    particle_radius: wp.array[float],
+    particles_per_world: int,
+    materials_per_world: int,
+    # Control:
+    world_gravity: wp.array[wp.vec3],
+    world_drag: wp.array[float],
+    colliders: Colliders,
+    # State in:
+    q_in: wp.array[wp.vec3],
+    dq_in: wp.array[wp.vec3],
+    alpha: float,
+    frame_dt: float,
+    dt: float,
+    # Out:
+    q_out: wp.array[wp.vec3],
+    dq_out: wp.array[wp.vec3],
+):
+    tid = wp.tid()
+    q = q_in[tid]
+    w = particle_inv_mass[tid]
+    if w == 0.0:
+        q_out[tid] = q
+        dq_out[tid] = wp.vec3(0.0)
+        return
+    world = tid // particles_per_world
+    local = tid - world * particles_per_world
+    dq = dq_in[tid]
+    f = gather_spring_force(
+        adjacency,
+        material_ke,
+        material_kd,
+        q_in,
+        dq_in,
+        local,
+        world * particles_per_world,
+        world * materials_per_world,
+        q,
+        dq,
+        1.0 / dt,
+    )
+    q, dq = advance_particle(
+        q, dq, f, w, world_gravity[world], world_drag[world], particle_radius[tid], world, colliders, alpha, frame_dt, dt
+    )
+    q_out[tid] = q
+    dq_out[tid] = dq
+
+
+@wp.func
+def serial_substep(
+    spring_indices: wp.array[wp.vec2i],
+    spring_rest_length: wp.array[float],
+    spring_material: wp.array[int],
+    material_ke: wp.array[float],
+    material_kd: wp.array[float],
+    particle_inv_mass: wp.array[float],
+    particle_radius: wp.array[float],
+    particle_world: wp.array[int],
+    world_gravity: wp.array[wp.vec3],
+    world_drag: wp.array[float],
+    colliders: Colliders,
+    q_in: wp.array[wp.vec3],
+    dq_in: wp.array[wp.vec3],
+    f: wp.array[wp.vec3],
+    alpha: float,
+    frame_dt: float,
+    dt: float,
+    q_out: wp.array[wp.vec3],
+    dq_out: wp.array[wp.vec3],
+):
+    inv_dt = 1.0 / dt
+    for s in range(spring_indices.shape[0]):
+        ij = spring_indices[s]
+        i = ij[0]
+        j = ij[1]
+        xij = q_in[i] - q_in[j]
+        length = wp.length(xij)
+        if length >= MIN_SPRING_LENGTH:
+            d = xij / length
+            mat = spring_material[s]
+            vij = (dq_in[i] - dq_in[j]) * inv_dt
+            fs = (material_ke[mat] * (length - spring_rest_length[s]) + material_kd[mat] * wp.dot(vij, d)) * d
+            f[i] = f[i] - fs
+            f[j] = f[j] + fs
+    for i in range(q_in.shape[0]):
+        w = particle_inv_mass[i]
+        if w == 0.0:
+            q_out[i] = q_in[i]
+            dq_out[i] = wp.vec3(0.0)
+        else:
+            world = particle_world[i]
+            q, dq = advance_particle(
+                q_in[i],
+                dq_in[i],
+                f[i],
+                w,
+                world_gravity[world],
+                world_drag[world],
+                particle_radius[i],
+                world,
+                colliders,
+                alpha,
+                frame_dt,
+                dt,
+            )
+            q_out[i] = q
+            dq_out[i] = dq
+        f[i] = wp.vec3(0.0)
+    return 0
+
+
+@wp.kernel(grid_stride=False)
+def simulate_frame_serial(
+    # Model:
+    spring_indices: wp.array[wp.vec2i],
+    spring_rest_length: wp.array[float],
+    spring_material: wp.array[int],
+    material_ke: wp.array[float],
+    material_kd: wp.array[float],
+    particle_inv_mass: wp.array[float],
+    particle_radius: wp.array[float],
+    particle_world: wp.array[int],
+    # Control:
+    world_gravity: wp.array[wp.vec3],
+    world_drag: wp.array[float],
+    colliders: Colliders,
+    # Scalars:
+    substeps: int,
+    frame_dt: float,
+    # State in/out: the frame starts in (q_a, dq_a); odd substeps write (q_b, dq_b), even ones (q_a, dq_a).
+    q_a: wp.array[wp.vec3],
+    dq_a: wp.array[wp.vec3],
+    q_b: wp.array[wp.vec3],
+    dq_b: wp.array[wp.vec3],
+    f: wp.array[wp.vec3],
+):
+    dt = frame_dt / float(substeps)
+    for k in range(substeps):
+        alpha = float(k + 1) / float(substeps)
+        if k % 2 == 0:
+            serial_substep(
+                spring_indices, spring_rest_length, spring_material, material_ke, material_kd, particle_inv_mass,
+                particle_radius, particle_world, world_gravity, world_drag, colliders, q_a, dq_a, f, alpha,
+                frame_dt, dt, q_b, dq_b,
+            )  # fmt: skip
+        else:
+            serial_substep(
+                spring_indices, spring_rest_length, spring_material, material_ke, material_kd, particle_inv_mass,
+                particle_radius, particle_world, world_gravity, world_drag, colliders, q_b, dq_b, f, alpha,
+                frame_dt, dt, q_a, dq_a,
+            )  # fmt: skip
+
+
+def launch_step_gather(model, control, state_in, state_out, alpha: float, frame_dt: float, dt: float):
+    """One fused substep from ``state_in`` into ``state_out``."""
+    if model.particle_count == 0:
+        return
+    wp.launch(
+        step_gather,
+        dim=model.particle_count,
+        inputs=[
+            model.adjacency,
+            model.material_ke,
+            model.material_kd,
+            model.particle_inv_mass,
+            model.particle_radius,
+            model.particles_per_world,
+            model.materials_per_world,
+            control.world_gravity,
+            control.world_drag,
+            control.colliders,
+            state_in.particle_q,
+            state_in.particle_dq,
+            alpha,
+            frame_dt,
+            dt,
+        ],
+        outputs=[state_out.particle_q, state_out.particle_dq],
+        device=model.device,
+    )

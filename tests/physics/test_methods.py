@@ -1,0 +1,66 @@
+"""Every way of computing a substep gives the same motion: atomic (reference design), gather, serial (CPU),
+block (CUDA)."""
+
+import numpy as np
+import pytest
+from helpers import grid_cloth, model_of
+
+from cloth_warp import Plane, SceneError, Simulator, Sphere
+from cloth_warp.kernels.springs import launch_eval_springs
+
+
+def _methods(device):
+    return ["atomic", "gather"] + (["block"] if device.startswith("cuda") else ["serial"])
+
+
+def _run(device, method, frames, collide):
+    spheres = [Sphere(center=(0.0, 0.4, 0.0), radius=0.3)] if collide else []
+    planes = [Plane()] if collide else []
+    cloth = grid_cloth(12, center=(0.0, 1.0, 0.0), pin="top-corners", thickness=0.01)
+    sim = Simulator(model_of([cloth], device, spheres=spheres, planes=planes, worlds=3), fps=60.0, method=method)
+    sim.step(frames)
+    return sim.positions()
+
+
+@pytest.mark.parametrize("collide", [False, True])
+def test_methods_agree(device, collide):
+    # The methods add the same spring forces in different orders: float32 rounding differs at 1e-7 and
+    # grows, slowly while the cloth swings freely, fast once contacts branch. Compare after 20 frames
+    # free and 8 with contacts (the cloth reaches the sphere at frame ~6), at 1e-4 m.
+    frames = 8 if collide else 20
+    results = {m: _run(device, m, frames, collide) for m in _methods(device)}
+    first = results["atomic"]
+    assert np.abs(first - _run(device, "atomic", 0, collide)).max() > 0.01  # it moved
+    for method, q in results.items():
+        np.testing.assert_allclose(q, first, atol=1e-4, err_msg=method)
+
+
+def test_gather_forces_equal_atomic_forces(device):
+    """One force evaluation, no integration: gather and atomic give the same forces."""
+    from cloth_warp.kernels.fused import launch_step_gather
+
+    cloth = grid_cloth(8)
+    model = model_of([cloth], device, worlds=2)
+    rng = np.random.default_rng(3)
+    state = model.state()
+    state.particle_q.assign(model.initial_q + rng.normal(0, 0.01, model.initial_q.shape).astype(np.float32))
+    state.particle_dq.assign(rng.normal(0, 1e-4, model.initial_q.shape).astype(np.float32))
+    dt = 1e-3
+    launch_eval_springs(model, state, dt)
+    f_atomic = state.particle_f.numpy()
+    # Gather with zero gravity: the displacement change is (f / m) dt^2.
+    sim = Simulator(model, fps=1.0 / dt, substeps=1, gravity=(0.0, 0.0, 0.0), allow_unstable=True, method="gather")
+    out = model.state()
+    launch_step_gather(model, sim.control, state, out, 1.0, dt, dt)
+    dq0 = state.particle_dq.numpy()
+    f_gather = (out.particle_dq.numpy() - dq0) / (dt * dt) / model.inv_mass_host[:, None]
+    np.testing.assert_allclose(f_gather, f_atomic, rtol=1e-3, atol=1e-3 * np.abs(f_atomic).max())
+
+
+def test_method_choice_is_checked():
+    model = model_of([grid_cloth(4)], "cpu")
+    with pytest.raises(SceneError, match="'block' needs a CUDA device"):
+        Simulator(model, method="block")
+    with pytest.raises(SceneError, match="method: must be one of"):
+        Simulator(model, method="fast")
+    assert Simulator(model).method == "serial"
