@@ -71,9 +71,7 @@ def _our_simulator(device, dim, batch, collisions, method):
         builder.add_sphere(cw.Sphere(center=(0.5 * size, -0.4 * size, 0.5 * size), radius=0.3 * size, friction=0.3))
         builder.add_plane(cw.Plane(point=(0.0, -size, 0.0), normal=(0.0, 1.0, 0.0), friction=0.5))
     model = builder.finalize(device, worlds=batch)
-    return cw.Simulator(
-        model, fps=reference.FPS, substeps=reference.SUBSTEPS, gravity=reference.GRAVITY, method=method
-    )
+    return cw.Simulator(model, fps=reference.FPS, substeps=reference.SUBSTEPS, gravity=reference.GRAVITY, method=method)
 
 
 def _model_bytes(sim) -> int:
@@ -112,7 +110,9 @@ class _Ours:
             from cloth_warp.usd import UsdWriter
 
             self.tmp = tempfile.mkdtemp()
-            self.writer = UsdWriter(os.path.join(self.tmp, "bench.usdc"), self.sim.model, fps=reference.FPS, chunk_frames=64)
+            self.writer = UsdWriter(
+                os.path.join(self.tmp, "bench.usdc"), self.sim.model, fps=reference.FPS, chunk_frames=64
+            )
             self.time_code = 0
 
     def frame(self):
@@ -202,7 +202,9 @@ def run_case(case, device, factories, rounds, target_s, method="auto"):
     }
     if "warp" in refs:
         ref_s = statistics.median(times["warp"])
-        record.update(ref="warp benchmark_cloth_warp.WpIntegrator", ref_frame_ms_median=ref_s * 1e3, speedup=ref_s / frame_s)
+        record.update(
+            ref="warp benchmark_cloth_warp.WpIntegrator", ref_frame_ms_median=ref_s * 1e3, speedup=ref_s / frame_s
+        )
         record["ref_jit_s"] = refs["warp"].jit_s
     for k in refs:
         if k != "warp":
@@ -240,10 +242,22 @@ def main(argv=None) -> int:
     rounds = args.rounds or (3 if args.quick else 5)
     target = 0.15 if args.quick else 0.3
     out = open(args.json, "w") if args.json else None
-    header = f"{'case':<18}{'particles':>10}{'ms/frame':>10}{'ref ms':>10}{'speedup':>9}{'p-substeps/s':>14}{'jit s':>7}"
+    header = (
+        f"{'case':<18}{'particles':>10}{'ms/frame':>10}{'ref ms':>10}{'speedup':>9}{'p-substeps/s':>14}{'jit s':>7}"
+    )
     print(header)
+    failed = 0
     for case in cases:
-        record = run_case(case, device, factories, rounds, target, args.method)
+        try:
+            record = run_case(case, device, factories, rounds, target, args.method)
+        except Exception as err:  # noqa: BLE001 - one failing case must not lose the others' results
+            failed += 1
+            print(f"{case[0]:<18} FAILED: {type(err).__name__}: {err}", flush=True)
+            if out:
+                out.write(
+                    json.dumps({"case": case[0], "device": device, "error": f"{type(err).__name__}: {err}"}) + "\n"
+                )
+            continue
         ref = record.get("ref_frame_ms_median")
         ref_text = f"{ref:.3f}" if ref else "-"
         speedup_text = f"{record['speedup']:.2f}x" if ref else "-"
@@ -257,7 +271,7 @@ def main(argv=None) -> int:
             out.flush()
     if out:
         out.close()
-    return 0
+    return 1 if failed else 0
 
 
 if __name__ == "__main__":

@@ -6,6 +6,7 @@ functions that write or read USD files.
 
 __version__ = "0.1.0"
 
+from . import _source  # noqa: F401  (first: makes cloth_warp.kernels importable from a source checkout)
 from .builder import ModelBuilder, read_usd_mesh
 from .errors import ClothWarpError, SceneError, SimulationError, StabilityError
 from .model import Control, Model, State

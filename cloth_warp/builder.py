@@ -194,6 +194,8 @@ class ClothInfo:
     """Grid resolution, or None for a mesh."""
     material_start: int
     """Index of this cloth's stretch material; shear and bend follow."""
+    mass: float = 0.0
+    """Total mass [kg] as built."""
 
 
 class ModelBuilder:
@@ -259,7 +261,7 @@ class ModelBuilder:
         self.radii.append(np.full(len(x), cloth.thickness))
         self.springs.append(pairs.astype(np.int64) + start)
         self.spring_material.append(kinds + material_start)
-        info = ClothInfo(cloth.name, start, len(x), tris, resolution, material_start)
+        info = ClothInfo(cloth.name, start, len(x), tris, resolution, material_start, float(cloth.mass))
         self.cloths.append(info)
         self.particle_count += len(x)
         return info

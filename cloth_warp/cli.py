@@ -62,7 +62,8 @@ def main(argv=None) -> int:
     if not args.quiet:
         print(f"cloth-warp: {sim.stability_summary()}, device {sim.device}", file=sys.stderr)
     try:
-        path = simulate_to_usd(sim, args.out, frames, progress=not args.quiet)
+        spacing = scene.batch.spacing if scene.batch is not None else (0.0, 0.0, 0.0)
+        path = simulate_to_usd(sim, args.out, frames, progress=not args.quiet, spacing=spacing)
     except KeyboardInterrupt as err:
         kept = getattr(err, "partial_output", None)
         return _fail(
@@ -75,7 +76,9 @@ def main(argv=None) -> int:
     if not args.quiet:
         m = sim.model
         print(
-            f"cloth-warp: {m.particle_count} particles, {m.spring_count} springs, {sim.substeps} substeps/frame, "
+            f"cloth-warp: {m.particle_count} particles, {m.spring_count} springs"
+            + (f" in {m.world_count} copies" if m.world_count > 1 else "")
+            + f", {sim.substeps} substeps/frame, "
             f"{frames} frames in {seconds:.2f} s -> {path}",
             file=sys.stderr,
         )

@@ -71,15 +71,26 @@ class Model:
         d = self.device
         self.particle_inv_mass = wp.array(self.inv_mass_host, dtype=float, device=d)
         self.particle_sqrt_inv_mass = wp.array(np.sqrt(self.inv_mass_host), dtype=float, device=d)
-        self.particle_radius = wp.array(_tile(np.concatenate(builder.radii), worlds), dtype=float, device=d)
+        self.radius_host = _tile(np.concatenate(builder.radii), worlds).astype(np.float32)
+        self.particle_radius = wp.array(self.radius_host, dtype=float, device=d)
         self.particle_world = wp.array(np.repeat(np.arange(worlds), builder.particle_count), dtype=int, device=d)
         self.spring_indices = wp.array(self.spring_indices_host, dtype=wp.vec2i, device=d)
+        self.rest_length_host = rest.astype(np.float32)
+        """Rest lengths of world 0's springs (host copy: the adjacency is built without device reads)."""
         self.spring_rest_length = wp.array(_tile(rest, worlds), dtype=float, device=d)
         self.spring_material = wp.array(self.spring_material_host, dtype=int, device=d)
         self.material_ke = wp.array(self.material_ke_host, dtype=float, device=d)
         self.material_kd = wp.array(self.material_kd_host, dtype=float, device=d)
 
         self._adjacency = None
+        self._world_mass: dict = {}
+
+    def world_mass(self, world: int, cloth: str) -> float:
+        """Total mass [kg] of a cloth in one world (as built unless changed per world)."""
+        return self._world_mass.get((world, cloth), self.cloths[self.cloth_index(cloth)].mass)
+
+    def set_world_mass(self, world: int, cloth: str, mass: float):
+        self._world_mass[(world, cloth)] = float(mass)
 
     @property
     def adjacency(self):
@@ -89,7 +100,7 @@ class Model:
 
             n, s = self.particles_per_world, self.springs_per_world
             pairs = self.spring_indices_host[:s].astype(np.int64)
-            rest = self.spring_rest_length.numpy()[:s]
+            rest = self.rest_length_host
             material = self.spring_material_host[:s]
             # Each spring appears in the rows of both its particles.
             owner = np.concatenate([pairs[:, 0], pairs[:, 1]])
@@ -129,6 +140,12 @@ class Model:
         self.material_kd_host[:] = kd
         self.material_ke.assign(self.material_ke_host)
         self.material_kd.assign(self.material_kd_host)
+
+    def upload_particles(self):
+        """Copies the host inverse masses and radii (after a per-world change) to the device."""
+        self.particle_inv_mass.assign(self.inv_mass_host)
+        self.particle_sqrt_inv_mass.assign(np.sqrt(self.inv_mass_host))
+        self.particle_radius.assign(self.radius_host)
 
     def state(self) -> State:
         """A new state at the initial positions and velocities."""

@@ -408,15 +408,139 @@ class Box:
         return walls
 
 
+# Scalar parameters a batch may vary per copy, and the check each value gets.
+_VARY_FIELDS = {
+    ("simulation", "drag"): _non_negative,
+    ("simulation", "gravity"): _vector,
+    ("cloth", "mass"): _positive,
+    ("cloth", "thickness"): _non_negative,
+    ("sphere", "radius"): _positive,
+    ("sphere", "friction"): _non_negative,
+    ("sphere", "restitution"): _unit_interval,
+    ("sphere", "center"): _vector,
+    ("plane", "friction"): _non_negative,
+    ("plane", "restitution"): _unit_interval,
+    ("box", "friction"): _non_negative,
+    ("box", "restitution"): _unit_interval,
+}
+for _kind in ("stretch", "shear", "bend"):
+    for _k in ("ke", "kd"):
+        _VARY_FIELDS[("cloth", f"{_kind}.{_k}")] = _non_negative
+
+
+@dataclass(kw_only=True)
+class Batch:
+    """``count`` independent copies of the scene, simulated together, optionally with per-copy values."""
+
+    count: int = 1
+    """Number of copies ("worlds")."""
+    spacing: tuple[float, float, float] = (3.0, 0.0, 0.0)
+    """Offset [m] between copies in the USD output only; the copies never interact."""
+    vary: dict = field(default_factory=dict)
+    """Parameter path -> a list of ``count`` values, or ``{ linspace = [first, last] }``. Paths:
+    ``simulation.drag``, ``simulation.gravity``, ``cloth.NAME.{stretch,shear,bend}.{ke,kd}``,
+    ``cloth.NAME.{mass,thickness}``, ``sphere.K.{radius,friction,restitution,center}``,
+    ``plane.K.{friction,restitution}``, ``box.{friction,restitution}``."""
+
+    def __post_init__(self):
+        self.count = _integer("count", self.count, 1)
+        self.spacing = _vector("spacing", self.spacing)
+        if not isinstance(self.vary, dict):
+            raise SceneError("vary", f"must be a table of parameter paths, got {_repr(self.vary)}")
+        values = {}
+        for path, spec in self.vary.items():
+            values[path] = self._values(path, spec)
+        self.vary = values
+
+    def _values(self, path: str, spec) -> list:
+        name = f"vary.{path!r}" if "." in path else f"vary.{path}"
+        if isinstance(spec, dict):
+            if set(spec) != {"linspace"}:
+                raise SceneError(name, f"must be a list of values or {{ linspace = [first, last] }}, got {_repr(spec)}")
+            ends = _seq(f"{name}.linspace", spec["linspace"], 2)
+            import numpy as np
+
+            lo, hi = (np.asarray(e, dtype=float) for e in ends)
+            spec = [tuple(v) if v.ndim else float(v) for v in np.linspace(lo, hi, self.count)]
+        if isinstance(spec, (str, bytes)) or not isinstance(spec, (list, tuple)):
+            raise SceneError(
+                name, f"must be a list of {self.count} values or {{ linspace = [first, last] }}, got {_repr(spec)}"
+            )
+        if len(spec) != self.count:
+            raise SceneError(name, f"has {len(spec)} values but batch.count is {self.count}; give exactly {self.count}")
+        return list(spec)
+
+    def check_paths(self, scene: Scene):
+        """Resolves every vary path against ``scene``: unknown paths and bad values are errors."""
+        for path, values in self.vary.items():
+            _, check = resolve_parameter(scene, path)
+            self.vary[path] = [check(f"vary.{path!r}[{i}]", v) for i, v in enumerate(values)]
+
+
+def resolve_parameter(scene: Scene, path: str):
+    """Splits a parameter path into ``(table, key, field)`` and returns it with its value check."""
+    return parse_parameter_path(
+        path, [c.name for c in scene.cloths], len(scene.spheres), len(scene.planes), scene.box is not None
+    )
+
+
+def parse_parameter_path(path: str, cloth_names, sphere_count: int, plane_count: int, has_box: bool):
+    """Splits a parameter path such as ``cloth.sheet.stretch.ke`` into ``(table, key, field)`` (key: a cloth
+    name, a sphere or plane index, or None) and returns it with the check for its values.
+
+    Raises SceneError naming the path when it does not exist or cannot vary per copy.
+    """
+    if not isinstance(path, str):
+        raise SceneError("vary", f"parameter paths are strings, got {_repr(path)}")
+    parts = path.split(".")
+    name = f"vary.{path!r}"
+    table = parts[0]
+    if table == "simulation" and len(parts) == 2:
+        key, rest = None, parts[1]
+    elif table == "box" and len(parts) == 2:
+        if not has_box:
+            raise SceneError(name, "the scene has no [box]")
+        key, rest = None, parts[1]
+    elif table in ("cloth", "sphere", "plane") and len(parts) >= 3:
+        key, rest = parts[1], ".".join(parts[2:])
+        if table == "cloth":
+            if key not in cloth_names:
+                raise SceneError(name, f"no cloth named {key!r}" + _suggest(key, list(cloth_names)))
+        else:
+            count = sphere_count if table == "sphere" else plane_count
+            if not key.isdigit() or int(key) >= count:
+                raise SceneError(name, f"{table} index {key!r} is out of range (the scene has {count})")
+            key = int(key)
+    else:
+        raise SceneError(
+            name, "unknown parameter path" + _suggest(path, _example_paths(cloth_names, sphere_count, plane_count))
+        )
+    check = _VARY_FIELDS.get((table, rest))
+    if check is None:
+        known = [f for t, f in _VARY_FIELDS if t == table]
+        raise SceneError(name, f"{rest!r} cannot vary per copy" + _suggest(rest, known))
+    return (table, key, rest), check
+
+
+def _example_paths(cloth_names, sphere_count: int, plane_count: int) -> list[str]:
+    paths = [f"simulation.{f}" for t, f in _VARY_FIELDS if t == "simulation"]
+    for c in cloth_names:
+        paths += [f"cloth.{c}.{f}" for t, f in _VARY_FIELDS if t == "cloth"]
+    paths += [f"sphere.{k}.{f}" for k in range(sphere_count) for t, f in _VARY_FIELDS if t == "sphere"]
+    paths += [f"plane.{k}.{f}" for k in range(plane_count) for t, f in _VARY_FIELDS if t == "plane"]
+    return paths
+
+
 @dataclass(kw_only=True)
 class Scene:
-    """A whole scene: simulation settings, cloths and colliders."""
+    """A whole scene: simulation settings, cloths and colliders, and optionally a batch of copies."""
 
     simulation: Simulation = field(default_factory=Simulation)
     cloths: list[Cloth] = field(default_factory=list)
     spheres: list[Sphere] = field(default_factory=list)
     planes: list[Plane] = field(default_factory=list)
     box: Box | None = None
+    batch: Batch | None = None
     base_dir: str = "."
     """Folder that relative paths (mesh files) are resolved against."""
 
@@ -430,6 +554,15 @@ class Scene:
                     f"cloth[{i}].name", f"{cloth.name!r} is used by an earlier cloth; names must be unique"
                 )
             names.add(cloth.name)
+        if self.batch is not None:
+            try:
+                self.batch.check_paths(self)
+            except SceneError as err:
+                raise err.under("batch") from None
+
+    @property
+    def copies(self) -> int:
+        return self.batch.count if self.batch is not None else 1
 
     def all_planes(self) -> list[Plane]:
         """The planes followed by the box's six walls."""
@@ -445,7 +578,7 @@ class Scene:
 # ----------------------------------------------------------------------------------------------------
 # TOML loading.
 
-_TABLES = {"simulation": Simulation, "cloth": Cloth, "sphere": Sphere, "plane": Plane, "box": Box}
+_TABLES = {"simulation": Simulation, "cloth": Cloth, "sphere": Sphere, "plane": Plane, "box": Box, "batch": Batch}
 _ARRAY_TABLES = {"cloth", "sphere", "plane"}
 
 
@@ -481,12 +614,14 @@ def scene_from_dict(data: dict, base_dir: str = ".") -> Scene:
             raise SceneError(key, f"must be an array of tables: write [[{key}]], not [{key}]")
         lists[key] = [_make(_TABLES[key], entry, f"{key}[{i}]") for i, entry in enumerate(entries)]
     box = _make(Box, data["box"], "box") if "box" in data else None
+    batch = _make(Batch, data["batch"], "batch") if "batch" in data else None
     scene = Scene(
         simulation=simulation,
         cloths=lists["cloth"],
         spheres=lists["sphere"],
         planes=lists["plane"],
         box=box,
+        batch=batch,
         base_dir=base_dir,
     )
     for i, cloth in enumerate(scene.cloths):

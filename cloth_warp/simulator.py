@@ -10,8 +10,6 @@ the stability analysis first.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import warp as wp
 
@@ -62,6 +60,8 @@ class Simulator:
         drag: air drag rate [1/s].
         allow_unstable: accept an explicit ``substeps`` beyond the stability limit.
         use_graph: capture a frame's substeps in a CUDA graph (CUDA devices only).
+        per_world: parameter path -> one value per world (a batch's ``vary``), applied before the
+            stability analysis, so the substeps follow the stiffest copy.
         method: how a substep is computed: ``"atomic"`` (per-spring forces with atomics, then integration
             and collisions: three launches a substep, the reference design), ``"gather"`` (one fused launch
             a substep, deterministic), ``"block"`` (CUDA, worlds of at most 1024 particles: a whole frame in
@@ -82,6 +82,7 @@ class Simulator:
         allow_unstable: bool = False,
         use_graph: bool = True,
         method: str = "auto",
+        per_world: dict | None = None,
     ):
         self.model = model
         self.device = model.device
@@ -90,6 +91,8 @@ class Simulator:
         self.allow_unstable = allow_unstable
         self.use_graph = use_graph and self.device.is_cuda
         self.method = self._pick_method(method)
+        if self.method in ("gather", "block"):
+            _ = model.adjacency  # built now: it must not be first touched inside a graph capture
         self.control = model.control()
         self.states = [model.state(), model.state()]
         self.cur = 0
@@ -106,7 +109,12 @@ class Simulator:
 
         self._spheres = [[Sphere(**vars(s)) for s in model.spheres] for _ in range(w)]
         self._planes = [list(model.planes) for _ in range(w)]
-        self._upload_colliders()
+        for path, values in (per_world or {}).items():
+            if len(values) != w:
+                raise SceneError(f"vary.{path!r}", f"has {len(values)} values for {w} worlds")
+            for world, value in enumerate(values):
+                self._apply(path, value, world)
+        self._upload_all()
 
         self._requested_substeps = substeps
         self.substeps = 0
@@ -126,8 +134,9 @@ class Simulator:
             return "serial"
         if method == "block" and not (self.device.is_cuda and fits):
             raise SceneError(
-                "method", f"'block' needs a CUDA device and at most {MAX_BLOCK} particles a world "
-                f"(device {self.device}, {self.model.particles_per_world} particles)"
+                "method",
+                f"'block' needs a CUDA device and at most {MAX_BLOCK} particles a world "
+                f"(device {self.device}, {self.model.particles_per_world} particles)",
             )
         if method == "serial" and self.device.is_cuda:
             raise SceneError("method", "'serial' runs on the CPU device only")
@@ -138,10 +147,18 @@ class Simulator:
         """Builds the model of ``scene`` on ``device`` (default: the scene's) and a simulator for it."""
         sim = scene.simulation
         dev = resolve_device(device if device is not None else sim.device)
+        if worlds == 1 and scene.batch is not None:
+            worlds = scene.batch.count
         model = ModelBuilder.from_scene(scene).finalize(dev, worlds=worlds)
         options = dict(
             fps=sim.fps, substeps=sim.substeps, gravity=sim.gravity, drag=sim.drag, allow_unstable=sim.allow_unstable
         )
+        if scene.batch is not None and scene.batch.vary:
+            if worlds != scene.batch.count:
+                raise SceneError(
+                    "batch.count", f"the scene varies values over {scene.batch.count} copies, not {worlds}"
+                )
+            options["per_world"] = scene.batch.vary
         options.update(kwargs)
         return cls(model, **options)
 
@@ -212,9 +229,9 @@ class Simulator:
         m, c, n = self.model, self.control, self.substeps
         a, b = self.states[self.cur], self.states[1 - self.cur]
         if self.method == "block":
-            from .kernels.block import simulate_frame_block
+            from .kernels.block import BLOCK_THREADS, simulate_frame_block
 
-            block = max(32, -(-m.particles_per_world // 32) * 32)
+            block = min(BLOCK_THREADS, max(32, -(-m.particles_per_world // 32) * 32))
             wp.launch(
                 simulate_frame_block,
                 dim=m.world_count * block,
@@ -307,91 +324,127 @@ class Simulator:
     # ------------------------------------------------------------------------------------------------
     # Live parameters.
 
+    def set(self, path: str, value, world: int | None = None):
+        """Changes any numeric parameter by its path (those a batch can vary, e.g. ``cloth.sheet.stretch.ke``,
+        ``sphere.0.radius``, ``simulation.drag``), in one world or all. It takes effect on the next frame
+        without rebuilding or recompiling anything. A change of stiffness, damping, mass or drag re-runs the
+        stability analysis: with ``substeps="auto"`` the substep count follows; with an explicit count a
+        change beyond the limit is refused (:class:`StabilityError`) and nothing changes."""
+        self.set_many({path: value}, world)
+
+    def set_many(self, values: dict, world: int | None = None):
+        """Several :meth:`set` changes at once (``None`` values are skipped), with one stability check."""
+        values = {p: v for p, v in values.items() if v is not None}
+        snapshot = self._snapshot()
+        try:
+            for path, value in values.items():
+                for w in self._worlds(world):
+                    self._apply(path, value, w)
+            self._upload_all()
+            if any(p.endswith((".ke", ".kd", ".mass")) or p == "simulation.drag" for p in values):
+                report = self._analyze()
+                n = self._pick_substeps(report)
+                self.report = report
+                self._set_substeps(n)
+        except Exception:
+            self._restore(snapshot)
+            raise
+
+    def _apply(self, path: str, value, world: int):
+        from .scene import Plane, parse_parameter_path
+
+        m = self.model
+        (table, key, name), check = parse_parameter_path(
+            path,
+            [c.name for c in m.cloths],
+            m.spheres_per_world,
+            len(m.planes) - (6 if m.box else 0),
+            m.box is not None,
+        )
+        value = check(path, value)
+        if table == "simulation":
+            if name == "drag":
+                self._drag[world] = value
+            else:
+                self._gravity[world] = value
+        elif table == "cloth":
+            cloth = m.cloths[m.cloth_index(key)]
+            lo = world * m.particles_per_world + cloth.particle_start
+            hi = lo + cloth.particle_count
+            if name == "mass":
+                base = m.world_mass(world, key)
+                m.inv_mass_host[lo:hi] *= np.float32(base / value)
+                m.set_world_mass(world, key, value)
+            elif name == "thickness":
+                m.radius_host[lo:hi] = value
+            else:
+                kind, coefficient = name.split(".")
+                host = m.material_ke_host if coefficient == "ke" else m.material_kd_host
+                host[m.material_index(key, kind, world)] = value
+        elif table == "sphere":
+            fields = dict(vars(self._spheres[world][key]))
+            fields[name] = value
+            if name == "center":
+                fields["keyframes"] = None
+            self._spheres[world][key] = Sphere(**fields)
+        else:
+            indices = [key] if table == "plane" else range(len(m.planes) - 6, len(m.planes))
+            for k in indices:
+                fields = dict(vars(self._planes[world][k]))
+                fields[name] = value
+                self._planes[world][k] = Plane(**fields)
+
+    def _upload_all(self):
+        m = self.model
+        m.set_materials(m.material_ke_host, m.material_kd_host)
+        m.upload_particles()
+        self.control.world_gravity.assign(self._gravity)
+        self.control.world_drag.assign(self._drag)
+        self._upload_colliders()
+
+    def _snapshot(self):
+        m = self.model
+        return (
+            m.material_ke_host.copy(), m.material_kd_host.copy(), m.inv_mass_host.copy(), m.radius_host.copy(),
+            dict(m._world_mass), self._gravity.copy(), self._drag.copy(),
+            [list(w) for w in self._spheres], [list(w) for w in self._planes],
+        )  # fmt: skip
+
+    def _restore(self, snapshot):
+        m = self.model
+        ke, kd, inv_mass, radius, masses, gravity, drag, spheres, planes = snapshot
+        m.material_ke_host[:], m.material_kd_host[:] = ke, kd
+        m.inv_mass_host[:], m.radius_host[:] = inv_mass, radius
+        m._world_mass = masses
+        self._gravity[:], self._drag[:] = gravity, drag
+        self._spheres, self._planes = spheres, planes
+        self._upload_all()
+
     def _worlds(self, world):
         return range(self.model.world_count) if world is None else [world]
 
     def set_springs(self, cloth: str, kind: str, *, ke: float | None = None, kd: float | None = None, world=None):
-        """Changes one spring kind's stiffness [N/m] and/or damping [N s/m] of a cloth (all worlds by default).
-
-        Re-runs the stability analysis: with ``substeps="auto"`` the substep count follows; with an explicit
-        count a change beyond the limit is refused (:class:`StabilityError`) and nothing changes.
-        """
+        """Changes one spring kind's stiffness [N/m] and/or damping [N s/m] of a cloth (all worlds by default)."""
         if kind not in SPRING_KINDS:
             raise SceneError("kind", f"must be one of {', '.join(SPRING_KINDS)}, got {kind!r}")
-        m = self.model
-        old_ke, old_kd = m.material_ke_host.copy(), m.material_kd_host.copy()
-        new_ke, new_kd = old_ke.copy(), old_kd.copy()
-        for w in self._worlds(world):
-            i = m.material_index(cloth, kind, w)
-            if ke is not None:
-                new_ke[i] = _check_non_negative(f"{kind}.ke", ke)
-            if kd is not None:
-                new_kd[i] = _check_non_negative(f"{kind}.kd", kd)
-        m.set_materials(new_ke, new_kd)
-        self._restabilize(lambda: m.set_materials(old_ke, old_kd))
+        self.set_many({f"cloth.{cloth}.{kind}.ke": ke, f"cloth.{cloth}.{kind}.kd": kd}, world)
 
     def set_drag(self, drag: float, world=None):
         """Changes the air drag rate [1/s]."""
-        old = self._drag.copy()
-        for w in self._worlds(world):
-            self._drag[w] = _check_non_negative("drag", drag)
-        self.control.world_drag.assign(self._drag)
-
-        def undo():
-            self._drag[:] = old
-            self.control.world_drag.assign(self._drag)
-
-        self._restabilize(undo)
-
-    def _restabilize(self, undo):
-        try:
-            report = self._analyze()
-            n = self._pick_substeps(report)
-        except Exception:
-            undo()
-            raise
-        self.report = report
-        self._set_substeps(n)
+        self.set("simulation.drag", drag, world)
 
     def set_gravity(self, gravity, world=None):
         """Changes gravity [m/s^2]."""
-        g = np.asarray(gravity, np.float32)
-        if g.shape != (3,) or not np.isfinite(g).all():
-            raise SceneError("gravity", f"must be 3 finite numbers, got {gravity!r}")
-        for w in self._worlds(world):
-            self._gravity[w] = g
-        self.control.world_gravity.assign(self._gravity)
+        self.set("simulation.gravity", gravity, world)
 
     def set_sphere(self, index: int, *, center=None, radius=None, friction=None, restitution=None, world=None):
         """Changes a sphere; a new ``center`` [m] replaces its keyframes (it then stays there)."""
-        for w in self._worlds(world):
-            old = self._spheres[w][index]
-            fields = dict(vars(old))
-            if center is not None:
-                fields.update(center=center, keyframes=None)
-            for name, value in (("radius", radius), ("friction", friction), ("restitution", restitution)):
-                if value is not None:
-                    fields[name] = value
-            try:
-                self._spheres[w][index] = Sphere(**fields)
-            except SceneError as err:
-                raise err.under(f"sphere[{index}]") from None
-        self._upload_colliders()
+        fields = dict(center=center, radius=radius, friction=friction, restitution=restitution)
+        self.set_many({f"sphere.{index}.{k}": v for k, v in fields.items()}, world)
 
     def set_plane(self, index: int, *, friction=None, restitution=None, world=None):
-        """Changes a plane's (or box wall's) friction and restitution."""
-        from .scene import Plane
-
-        for w in self._worlds(world):
-            fields = dict(vars(self._planes[w][index]))
-            for name, value in (("friction", friction), ("restitution", restitution)):
-                if value is not None:
-                    fields[name] = value
-            try:
-                self._planes[w][index] = Plane(**fields)
-            except SceneError as err:
-                raise err.under(f"plane[{index}]") from None
-        self._upload_colliders()
+        """Changes a plane's friction and restitution (the box's walls: ``set("box.friction", ...)``)."""
+        self.set_many({f"plane.{index}.friction": friction, f"plane.{index}.restitution": restitution}, world)
 
     def _upload_colliders(self):
         c = self.control
@@ -414,10 +467,3 @@ class Simulator:
         t0, t1 = self.frame * self.frame_dt, (self.frame + 1) * self.frame_dt
         self.control.sphere_center_start.assign(np.array([s.center_at(t0) for s in spheres], np.float32))
         self.control.sphere_center_end.assign(np.array([s.center_at(t1) for s in spheres], np.float32))
-
-
-def _check_non_negative(name, value) -> float:
-    value = float(value)
-    if not math.isfinite(value) or value < 0.0:
-        raise SceneError(name, f"must be a finite number >= 0, got {value}")
-    return value

@@ -14,7 +14,11 @@ from .fused import Adjacency, advance_particle, gather_spring_force
 
 wp.set_module_options({"enable_backward": False})
 
+# Worlds of up to MAX_BLOCK particles run in one block of at most BLOCK_THREADS threads, each thread
+# looping over particles BLOCK_THREADS apart: a block of 1024 threads asks for more registers than an SM
+# has (CUDA error 701 on an H100).
 MAX_BLOCK = 1024
+BLOCK_THREADS = 512
 
 
 @wp.func_native("__syncthreads();")
@@ -64,7 +68,9 @@ def block_substep(
             dq,
             1.0 / dt,
         )
-        q, dq = advance_particle(q, dq, f, w, gravity, drag, particle_radius[tid], world, colliders, alpha, frame_dt, dt)
+        q, dq = advance_particle(
+            q, dq, f, w, gravity, drag, particle_radius[tid], world, colliders, alpha, frame_dt, dt
+        )
         q_out[tid] = q
         dq_out[tid] = dq
     return 0
@@ -96,16 +102,15 @@ def simulate_frame_block(
 ):
     thread = wp.tid()
     world = thread // block
-    local = thread - world * block
-    active = local < particles_per_world
-    tid = world * particles_per_world + local
+    first = thread - world * block
     gravity = world_gravity[world]
     drag = world_drag[world]
     dt = frame_dt / float(substeps)
     for k in range(substeps):
         alpha = float(k + 1) / float(substeps)
-        # Every thread of the block reaches every barrier; only those with a particle do work.
-        if active:
+        # Every thread of the block reaches every barrier, with or without particles of its own.
+        for local in range(first, particles_per_world, block):
+            tid = world * particles_per_world + local
             if k % 2 == 0:
                 block_substep(
                     adjacency, material_ke, material_kd, particle_inv_mass, particle_radius, gravity, drag,

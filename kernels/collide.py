@@ -117,7 +117,10 @@ def resolve_collisions(
     # of pure projection guarantees that the substep ends outside every collider.
     for k in range(ns):
         s = world * ns + k
-        c = colliders.sphere_center_start[s] + (colliders.sphere_center_end[s] - colliders.sphere_center_start[s]) * alpha
+        c = (
+            colliders.sphere_center_start[s]
+            + (colliders.sphere_center_end[s] - colliders.sphere_center_start[s]) * alpha
+        )
         offset = q - c
         dist = wp.length(offset)
         reach = colliders.sphere_radius[s] + r

@@ -133,7 +133,18 @@ def step_gather(
         1.0 / dt,
     )
     q, dq = advance_particle(
-        q, dq, f, w, world_gravity[world], world_drag[world], particle_radius[tid], world, colliders, alpha, frame_dt, dt
+        q,
+        dq,
+        f,
+        w,
+        world_gravity[world],
+        world_drag[world],
+        particle_radius[tid],
+        world,
+        colliders,
+        alpha,
+        frame_dt,
+        dt,
     )
     q_out[tid] = q
     dq_out[tid] = dq

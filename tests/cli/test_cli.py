@@ -90,3 +90,34 @@ def test_unstable_explicit_substeps_exit_2(tmp_path):
     assert result.returncode == 2
     assert "beyond the explicit stability limit" in result.stderr and "substeps" in result.stderr
     assert not (tmp_path / "o.usda").exists()
+
+
+def test_run_batch_scene(tmp_path):
+    from pxr import UsdGeom
+
+    scene = tmp_path / "sweep.toml"
+    scene.write_text(
+        """
+[simulation]
+frames = 2
+[[cloth]]
+name = "sheet"
+resolution = [6, 6]
+pin = "top-corners"
+[batch]
+count = 3
+spacing = [2.0, 0.0, 0.0]
+[batch.vary]
+"cloth.sheet.stretch.ke" = { linspace = [100.0, 1000.0] }
+"""
+    )
+    out = tmp_path / "sweep.usda"
+    result = _cli("run", str(scene), "--out", str(out), "--device", "cpu")
+    assert result.returncode == 0, result.stderr
+    assert "108 particles" in result.stderr and "in 3 copies" in result.stderr
+    stage = validate_usd(out, expected_samples=3)
+    x = [
+        UsdGeom.Xformable(stage.GetPrimAtPath(f"/World/copy_{w:04d}/sheet")).ComputeLocalToWorldTransform(0)
+        for w in range(3)
+    ]
+    assert [m.ExtractTranslation()[0] for m in x] == [0.0, 2.0, 4.0]

@@ -3,10 +3,10 @@ block (CUDA)."""
 
 import numpy as np
 import pytest
+from cloth_warp.kernels.springs import launch_eval_springs
 from helpers import grid_cloth, model_of
 
 from cloth_warp import Plane, SceneError, Simulator, Sphere
-from cloth_warp.kernels.springs import launch_eval_springs
 
 
 def _methods(device):
