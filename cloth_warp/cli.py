@@ -24,12 +24,21 @@ def _parser() -> argparse.ArgumentParser:
         p.add_argument("--frames", type=int, help="frames to simulate (default: the scene's)")
         p.add_argument("--device", help='Warp device: "auto" (default: CUDA when present, else CPU), "cpu", "cuda:0"')
         p.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
+        p.add_argument("--preview", help="also render the frames while simulating, to this .gif or .png")
 
     run = sub.add_parser("run", help="simulate a scene file (TOML)")
     run.add_argument("scene", help="scene file (.toml)")
     common(run)
     demo = sub.add_parser("demo", help="simulate the built-in demo: a cloth pinned at two corners falls onto a sphere")
     common(demo)
+    render = sub.add_parser("render", help="render frames of a USD file to a PNG (contact sheet) or GIF")
+    render.add_argument("input", help="a .usda/.usdc file written by cloth-warp (or any with meshes)")
+    render.add_argument("--out", required=True, help="output image: .png or .gif")
+    render.add_argument("--frames", help="START:STOP:STEP of time codes (default: all for a GIF, the last for a PNG)")
+    render.add_argument("--size", nargs=2, type=int, metavar=("W", "H"), default=(512, 512), help="pixels")
+    render.add_argument("--camera", default="auto", help="auto, front, side or top")
+    render.add_argument("--copy", type=int, help="render only this batch copy")
+    render.add_argument("--device", help='Warp device (default "auto")')
     return parser
 
 
@@ -48,10 +57,16 @@ def main(argv=None) -> int:
     from .simulator import Simulator
     from .usd import check_output_path, simulate_to_usd
 
+    if args.command == "render":
+        return _render(args)
     try:
         if args.frames is not None and args.frames < 1:
             raise SceneError("--frames", f"must be >= 1, got {args.frames}")
         check_output_path(args.out)
+        if args.preview:
+            from .render import check_image_path
+
+            check_image_path(args.preview)
         scene = load_scene(args.scene) if args.command == "run" else demo_scene()
         frames = args.frames if args.frames is not None else scene.simulation.frames
         started = time.perf_counter()
@@ -63,7 +78,17 @@ def main(argv=None) -> int:
         print(f"cloth-warp: {sim.stability_summary()}, device {sim.device}", file=sys.stderr)
     try:
         spacing = scene.batch.spacing if scene.batch is not None else (0.0, 0.0, 0.0)
-        path = simulate_to_usd(sim, args.out, frames, progress=not args.quiet, spacing=spacing)
+        preview = None
+        if args.preview:
+            from .render import capture_frame, frames_from_simulator
+
+            preview = frames_from_simulator(sim)
+
+            def on_frame(s):
+                capture_frame(preview, s, spacing)
+        path = simulate_to_usd(
+            sim, args.out, frames, progress=not args.quiet, spacing=spacing, on_frame=on_frame if preview else None
+        )
     except KeyboardInterrupt as err:
         kept = getattr(err, "partial_output", None)
         return _fail(
@@ -73,6 +98,15 @@ def main(argv=None) -> int:
         kept = getattr(err, "partial_output", None)
         return _fail(str(err) + (f"; frames 0-{sim.frame - 1} kept in {kept}" if kept else ""), 1)
     seconds = time.perf_counter() - started
+    if preview is not None:
+        from .render import render_frames, write_images
+
+        images = render_frames(preview, size=(320, 240), device=sim.device, view="auto")
+        if args.preview.lower().endswith(".png"):
+            images = images[-1:]
+        write_images(args.preview, images, sim.fps)
+        if not args.quiet:
+            print(f"cloth-warp: preview of {len(images)} frames -> {args.preview}", file=sys.stderr)
     if not args.quiet:
         m = sim.model
         print(
@@ -82,6 +116,32 @@ def main(argv=None) -> int:
             f"{frames} frames in {seconds:.2f} s -> {path}",
             file=sys.stderr,
         )
+    return 0
+
+
+def _render(args) -> int:
+    from .render import check_image_path, load_usd_frames, render_frames, write_images
+    from .simulator import resolve_device
+
+    started = time.perf_counter()
+    try:
+        check_image_path(args.out)
+        if args.camera not in ("auto", "front", "side", "top"):
+            raise SceneError("--camera", f"must be auto, front, side or top, got {args.camera!r}")
+        frames_arg = args.frames
+        if frames_arg is None and args.out.lower().endswith(".png"):
+            frames_arg = "-1"
+        frames = load_usd_frames(args.input, frames_arg, args.copy)
+        device = resolve_device(args.device)
+        images = render_frames(frames, view=args.camera, size=tuple(args.size), device=device)
+    except SceneError as err:
+        return _fail(str(err), 2)
+    write_images(args.out, images, frames.fps)
+    print(
+        f"cloth-warp: rendered {len(images)} frames ({args.size[0]}x{args.size[1]}) on {device} in "
+        f"{time.perf_counter() - started:.2f} s -> {args.out}",
+        file=sys.stderr,
+    )
     return 0
 
 

@@ -136,6 +136,7 @@ class UsdWriter:
                 mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
                 mesh.CreateDoubleSidedAttr(True)
                 mesh.CreateDisplayColorAttr([Gf.Vec3f(*colors[k % len(colors)])])
+                mesh.GetPrim().SetCustomDataByKey("cloth_warp:role", "cloth")
             for k, s in enumerate(m.spheres):
                 sphere = UsdGeom.Sphere.Define(stage, self.sphere_paths[w][k])
                 sphere.CreateRadiusAttr(float(s.radius))
@@ -173,6 +174,9 @@ class UsdWriter:
         mesh.CreateFaceVertexIndicesAttr(order)
         mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
         mesh.CreateDisplayColorAttr([Gf.Vec3f(0.75, 0.75, 0.7)])
+        # The infinite plane behind the drawn quad, for renderers that know it (cloth-warp render).
+        mesh.GetPrim().SetCustomDataByKey("cloth_warp:role", "plane")
+        mesh.GetPrim().SetCustomDataByKey("cloth_warp:plane", Gf.Vec4f(*map(float, n), float(np.dot(n, p0))))
 
     def _define_box(self, stage, path, box):
         """The box as one mesh of six quads wound inward: viewers that cull back faces show its inside."""
@@ -192,6 +196,9 @@ class UsdWriter:
         mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
         mesh.CreateDoubleSidedAttr(False)
         mesh.CreateDisplayColorAttr([Gf.Vec3f(0.75, 0.75, 0.7)])
+        mesh.GetPrim().SetCustomDataByKey("cloth_warp:role", "box")
+        mesh.GetPrim().SetCustomDataByKey("cloth_warp:box_min", Gf.Vec3f(*lo.tolist()))
+        mesh.GetPrim().SetCustomDataByKey("cloth_warp:box_max", Gf.Vec3f(*hi.tolist()))
 
     # ------------------------------------------------------------------------------------------------
 
@@ -341,11 +348,19 @@ def check_output_path(path) -> str:
 
 
 def simulate_to_usd(
-    sim, path, frames: int, *, progress: bool = False, chunk_frames: int | None = None, spacing=(0.0, 0.0, 0.0)
+    sim,
+    path,
+    frames: int,
+    *,
+    progress: bool = False,
+    chunk_frames: int | None = None,
+    spacing=(0.0, 0.0, 0.0),
+    on_frame=None,
 ) -> str:
     """Simulates ``frames`` frames with ``sim`` and streams them to ``path``; returns the written path.
 
-    The file holds the current state at time code ``sim.frame`` and each following frame. If the run
+    The file holds the current state at time code ``sim.frame`` and each following frame; ``on_frame(sim)``,
+    if given, is called after each of them is written (e.g. to capture a preview). If the run
     fails or is interrupted, the frames so far are kept as a valid file (at ``path`` if nothing was there,
     else at :func:`partial_path`) whose path is attached to the exception as ``partial_output``.
     """
@@ -355,11 +370,15 @@ def simulate_to_usd(
     writer = UsdWriter(path, sim.model, fps=sim.fps, spacing=spacing, chunk_frames=chunk_frames, total_frames=frames)
     try:
         writer.write_frame(sim.frame, sim.positions(), _centers(sim))
+        if on_frame is not None:
+            on_frame(sim)
         bar = tqdm(total=frames, unit="frame", disable=not progress, dynamic_ncols=True, leave=False)
         with bar:
             for _ in range(frames):
                 sim.step()
                 writer.write_frame(sim.frame, sim.positions(), _centers(sim))
+                if on_frame is not None:
+                    on_frame(sim)
                 bar.update()
     except BaseException as err:
         target = partial_path(path) if os.path.exists(path) else path

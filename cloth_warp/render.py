@@ -1,0 +1,352 @@
+"""Headless preview pictures (PNG, GIF) of a simulation, rendered by Warp on the simulation's device.
+
+Frames come from a USD file written by cloth_warp (or any file with ``UsdGeom.Mesh`` and ``UsdGeom.Sphere``
+prims), or straight from a running :class:`~cloth_warp.simulator.Simulator` (no USD round trip). The
+camera frames the scene's bounds over all rendered frames. Several frames make a contact sheet in a PNG,
+or an animation in a GIF that plays at the file's frame rate. Images are written with Pillow.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass, field
+
+import numpy as np
+import warp as wp
+
+from .errors import SceneError
+
+CAMERAS = ("auto", "front", "side", "top")
+FOV_DEGREES = 40.0
+CLOTH_FRONT = (0.86, 0.33, 0.25)
+CLOTH_BACK = (0.25, 0.47, 0.86)
+
+
+@dataclass
+class Frames:
+    """What to draw: one triangle set, per-frame points and sphere centres, static spheres radii and planes."""
+
+    triangles: np.ndarray
+    """Triangle vertex indices into each frame's points, shape (t, 3), int32."""
+    points: list = field(default_factory=list)
+    """Per frame: positions [m], shape (n, 3), float32."""
+    sphere_radius: np.ndarray = field(default_factory=lambda: np.zeros(0, np.float32))
+    sphere_centers: list = field(default_factory=list)
+    """Per frame: sphere centres [m], shape (s, 3)."""
+    planes: np.ndarray = field(default_factory=lambda: np.zeros((0, 4), np.float32))
+    """Planes ``(nx, ny, nz, d)`` with ``n . x = d``; drawn where the camera sees their free side."""
+    fps: float = 24.0
+    time_codes: list = field(default_factory=list)
+
+
+def _look_at(eye, target, up_hint):
+    forward = np.asarray(target, np.float64) - np.asarray(eye, np.float64)
+    forward /= np.linalg.norm(forward)
+    right = np.cross(forward, up_hint)
+    if np.linalg.norm(right) < 1e-6:
+        right = np.cross(forward, (0.0, 0.0, -1.0))
+    right /= np.linalg.norm(right)
+    up = np.cross(right, forward)
+    return forward, right, up
+
+
+def make_camera(view: str, bounds_lo, bounds_hi, width: int, height: int):
+    """A camera of ``view`` (auto, front, side, top) that frames the box ``[bounds_lo, bounds_hi]``."""
+    from .kernels.render import Camera
+
+    if view not in CAMERAS:
+        raise SceneError("camera", f"must be one of {', '.join(CAMERAS)}, got {view!r}")
+    lo, hi = np.asarray(bounds_lo, np.float64), np.asarray(bounds_hi, np.float64)
+    center = 0.5 * (lo + hi)
+    half = np.maximum(0.5 * (hi - lo), 1e-3)
+    aspect = width / height
+    cam = Camera()
+    cam.width, cam.height = width, height
+    if view == "top":
+        # Orthographic, looking down -y with +x to the right and -z up the image.
+        forward, right, up = np.array([0.0, -1.0, 0.0]), np.array([1.0, 0.0, 0.0]), np.array([0.0, 0.0, -1.0])
+        cam.orthographic = 1
+        cam.tan_half_fov = float(max(half[2], half[0] / aspect) * 1.05)
+        eye = center + np.array([0.0, half[1] + 10.0 * max(half), 0.0])
+    else:
+        azimuth, elevation = {"auto": (35.0, 25.0), "front": (0.0, 15.0), "side": (90.0, 15.0)}[view]
+        a, e = math.radians(azimuth), math.radians(elevation)
+        direction = np.array([math.sin(a) * math.cos(e), math.sin(e), math.cos(a) * math.cos(e)])
+        radius = float(np.linalg.norm(half))
+        tan_half = math.tan(math.radians(FOV_DEGREES) / 2.0)
+        # Far enough that the bounding sphere fits the narrower of the two fields of view.
+        distance = radius / math.sin(math.atan(tan_half * min(1.0, aspect))) * 1.02
+        eye = center + direction * distance
+        forward, right, up = _look_at(eye, center, (0.0, 1.0, 0.0))
+        cam.orthographic = 0
+        cam.tan_half_fov = tan_half
+    cam.eye = wp.vec3(*eye)
+    cam.forward = wp.vec3(*forward)
+    cam.right = wp.vec3(*right)
+    cam.up = wp.vec3(*up)
+    return cam
+
+
+class Renderer:
+    """Renders frames of one triangle set on a Warp device.
+
+    Args:
+        device: Warp device.
+        width, height: image size in pixels.
+        supersample: samples per pixel along each axis (anti-aliasing).
+    """
+
+    def __init__(self, device, width: int = 512, height: int = 512, *, supersample: int = 2):
+        for name, value in (("width", width), ("height", height)):
+            if not isinstance(value, int) or not 8 <= value <= 8192:
+                raise SceneError("size", f"{name} must be an integer in [8, 8192], got {value!r}")
+        self.device = wp.get_device(device)
+        self.width, self.height, self.ss = width, height, supersample
+        self.samples = wp.zeros((height * supersample, width * supersample), dtype=wp.vec3, device=self.device)
+        self._mesh = None
+
+    def render(self, camera, triangles, points, sphere_centers, sphere_radius, planes, checker: float) -> np.ndarray:
+        """One image, uint8 of shape (height, width, 3)."""
+        from .kernels.render import render_samples
+
+        d = self.device
+        pts = points if isinstance(points, wp.array) else wp.array(np.asarray(points, np.float32), dtype=wp.vec3, device=d)
+        has_mesh = int(len(triangles) > 0)
+        if has_mesh:
+            if self._mesh is None or self._mesh.points.shape[0] != pts.shape[0]:
+                indices = wp.array(np.ascontiguousarray(triangles, np.int32).ravel(), dtype=int, device=d)
+                self._mesh = wp.Mesh(points=wp.clone(pts), indices=indices)
+            else:
+                self._mesh.points.assign(pts)
+                self._mesh.refit()
+        mesh_id = self._mesh.id if has_mesh else wp.uint64(0)
+        centers = wp.array(np.asarray(sphere_centers, np.float32).reshape(-1, 3), dtype=wp.vec3, device=d)
+        radius = wp.array(np.asarray(sphere_radius, np.float32).reshape(-1), dtype=float, device=d)
+        plane = wp.array(np.asarray(planes, np.float32).reshape(-1, 4), dtype=wp.vec4, device=d)
+        cam = camera
+        cam.width, cam.height = self.width * self.ss, self.height * self.ss
+        key = wp.vec3(*(np.array([-0.45, -1.0, -0.35]) / np.linalg.norm([-0.45, -1.0, -0.35])))
+        fill = wp.vec3(*(np.array([0.6, -0.3, 0.7]) / np.linalg.norm([0.6, -0.3, 0.7])))
+        wp.launch(
+            render_samples,
+            dim=(self.height * self.ss, self.width * self.ss),
+            inputs=[
+                mesh_id, has_mesh, centers, radius, centers.shape[0], plane, plane.shape[0], float(checker), cam, key,
+                fill, wp.vec3(*CLOTH_FRONT), wp.vec3(*CLOTH_BACK),
+            ],
+            outputs=[self.samples],
+            device=d,
+        )  # fmt: skip
+        cam.width, cam.height = self.width, self.height
+        img = self.samples.numpy().reshape(self.height, self.ss, self.width, self.ss, 3).mean(axis=(1, 3))
+        # Gamma 2.2 for display.
+        return (np.clip(img, 0.0, 1.0) ** (1.0 / 2.2) * 255.0 + 0.5).astype(np.uint8)
+
+
+def render_frames(frames: Frames, *, view: str = "auto", size=(512, 512), device=None, supersample: int = 2):
+    """Renders every frame of ``frames`` with one camera that frames them all; a list of uint8 images."""
+    width, height = size
+    renderer = Renderer(device if device is not None else "cpu", width, height, supersample=supersample)
+    lo = np.min([p.min(0) for p in frames.points], axis=0)
+    hi = np.max([p.max(0) for p in frames.points], axis=0)
+    for centers in frames.sphere_centers:
+        if len(centers):
+            lo = np.minimum(lo, (np.asarray(centers) - frames.sphere_radius[:, None]).min(0))
+            hi = np.maximum(hi, (np.asarray(centers) + frames.sphere_radius[:, None]).max(0))
+    camera = make_camera(view, lo, hi, width, height)
+    checker = _checker_size(hi - lo)
+    images = []
+    for k, points in enumerate(frames.points):
+        centers = frames.sphere_centers[k] if frames.sphere_centers else np.zeros((0, 3))
+        images.append(renderer.render(camera, frames.triangles, points, centers, frames.sphere_radius, frames.planes, checker))
+    return images
+
+
+def _checker_size(extent) -> float:
+    """Floor squares of a round size (1, 2 or 5 times a power of ten), about an eighth of the scene."""
+    target = max(float(np.max(extent)), 1e-3) / 8.0
+    decade = 10.0 ** math.floor(math.log10(target))
+    return decade * min((1.0, 2.0, 5.0, 10.0), key=lambda m: abs(m * decade - target))
+
+
+# ----------------------------------------------------------------------------------------------------
+# Sources of frames.
+
+
+def parse_frame_range(text: str | None, count: int) -> list[int]:
+    """Indices selected by ``START:STOP:STEP`` (Python slice rules, STOP exclusive) or a single index."""
+    if text is None:
+        return list(range(count))
+    try:
+        if ":" in text:
+            parts = [int(p) if p.strip() else None for p in text.split(":")]
+            if len(parts) > 3 or (len(parts) == 3 and parts[2] == 0):
+                raise ValueError
+            selected = list(range(count))[slice(*parts)]
+        else:
+            index = int(text)
+            selected = [list(range(count))[index]]
+    except (ValueError, IndexError):
+        raise SceneError("frames", f"{text!r} is not START:STOP:STEP or a frame index within 0..{count - 1}") from None
+    if not selected:
+        raise SceneError("frames", f"{text!r} selects no frame of the {count} in the file")
+    return selected
+
+
+def load_usd_frames(path: str, frames: str | None = None, copy: int | None = None) -> Frames:
+    """Reads meshes (with their time samples), spheres and cloth_warp's planes from a USD file."""
+    from pxr import Usd, UsdGeom
+
+    if not os.path.isfile(path):
+        raise SceneError("input", f"no such file: {path!r}")
+    try:
+        stage = Usd.Stage.Open(path)
+    except Exception:  # noqa: BLE001 - pxr raises its own error types
+        stage = None
+    if stage is None:
+        raise SceneError("input", f"cannot open {path!r} as USD")
+    start, end = stage.GetStartTimeCode(), stage.GetEndTimeCode()
+    codes = [float(t) for t in range(int(math.floor(start)), int(math.floor(end)) + 1)] if end >= start else [0.0]
+    selected = [codes[i] for i in parse_frame_range(frames, len(codes))]
+    root = f"/World/copy_{copy:04d}" if copy is not None else None
+    if copy is not None and not stage.GetPrimAtPath(root):
+        raise SceneError("copy", f"{path!r} has no batch copy {copy} ({root})")
+
+    cache = UsdGeom.XformCache()
+    meshes, spheres, planes = [], [], []
+    for prim in stage.Traverse():
+        if root is not None and not str(prim.GetPath()).startswith(root + "/") and "copy_" in str(prim.GetPath()):
+            continue
+        role = prim.GetCustomDataByKey("cloth_warp:role")
+        if prim.IsA(UsdGeom.Mesh):
+            if role == "plane":
+                planes.append(np.asarray(prim.GetCustomDataByKey("cloth_warp:plane"), np.float32))
+            elif role != "box":
+                meshes.append(UsdGeom.Mesh(prim))
+        elif prim.IsA(UsdGeom.Sphere):
+            spheres.append(UsdGeom.Sphere(prim))
+        if role == "box":
+            lo = np.asarray(prim.GetCustomDataByKey("cloth_warp:box_min"), np.float32)
+            hi = np.asarray(prim.GetCustomDataByKey("cloth_warp:box_max"), np.float32)
+            for axis in range(3):
+                for sign, corner in ((1.0, lo), (-1.0, hi)):
+                    n = np.zeros(3, np.float32)
+                    n[axis] = sign
+                    planes.append(np.array([*n, sign * corner[axis]], np.float32))
+    if not meshes:
+        raise SceneError("input", f"{path!r} contains no UsdGeom.Mesh to render")
+
+    tris, offset = [], 0
+    counts = []
+    for mesh in meshes:
+        fvc = np.asarray(mesh.GetFaceVertexCountsAttr().Get() or [], np.int64)
+        fvi = np.asarray(mesh.GetFaceVertexIndicesAttr().Get() or [], np.int64)
+        n = len(mesh.GetPointsAttr().Get(selected[0]) or [])
+        starts = np.concatenate([[0], np.cumsum(fvc)[:-1]]) if len(fvc) else np.zeros(0, np.int64)
+        for s, c in zip(starts, fvc, strict=True):
+            for k in range(1, c - 1):
+                tris.append((fvi[s] + offset, fvi[s + k] + offset, fvi[s + k + 1] + offset))
+        counts.append(n)
+        offset += n
+    result = Frames(
+        triangles=np.asarray(tris, np.int32).reshape(-1, 3),
+        sphere_radius=np.array([float(s.GetRadiusAttr().Get()) for s in spheres], np.float32),
+        planes=np.asarray(planes, np.float32).reshape(-1, 4),
+        fps=float(stage.GetTimeCodesPerSecond()),
+        time_codes=selected,
+    )
+    for t in selected:
+        cache.SetTime(t)
+        pts = []
+        for mesh in meshes:
+            p = np.asarray(mesh.GetPointsAttr().Get(t), np.float64).reshape(-1, 3)
+            m = np.array(cache.GetLocalToWorldTransform(mesh.GetPrim()))
+            pts.append(p @ m[:3, :3] + m[3, :3])
+        result.points.append(np.concatenate(pts).astype(np.float32))
+        result.sphere_centers.append(
+            np.array([np.array(cache.GetLocalToWorldTransform(s.GetPrim()))[3, :3] for s in spheres], np.float32).reshape(-1, 3)
+        )
+    return result
+
+
+def frames_from_simulator(sim) -> Frames:
+    """An empty :class:`Frames` for ``sim``'s model; :func:`capture_frame` appends its current state."""
+    m = sim.model
+    tris = []
+    for w in range(m.world_count):
+        for c in m.cloths:
+            tris.append(c.triangles + w * m.particles_per_world + c.particle_start)
+    planes = [(*p.normal, float(np.dot(p.normal, p.point))) for p in m.planes]
+    return Frames(
+        triangles=np.concatenate(tris).astype(np.int32),
+        sphere_radius=np.array([s.radius for _ in range(m.world_count) for s in m.spheres], np.float32),
+        planes=np.asarray(planes, np.float32).reshape(-1, 4),
+        fps=sim.fps,
+    )
+
+
+def capture_frame(frames: Frames, sim, spacing=(0.0, 0.0, 0.0)):
+    """Appends the simulator's current positions (with batch copies offset by ``spacing``) to ``frames``."""
+    m = sim.model
+    offsets = np.repeat(np.arange(m.world_count)[:, None] * np.asarray(spacing, np.float32), m.particles_per_world, 0)
+    frames.points.append((sim.positions().reshape(-1, 3) + offsets).astype(np.float32))
+    centers = [np.asarray(c) + w * np.asarray(spacing) for w in range(m.world_count) for c in sim.sphere_centers(w)]
+    frames.sphere_centers.append(np.asarray(centers, np.float32).reshape(-1, 3))
+    frames.time_codes.append(sim.frame)
+
+
+# ----------------------------------------------------------------------------------------------------
+# Output.
+
+
+def check_image_path(path) -> str:
+    path = os.fspath(path)
+    ext = os.path.splitext(path)[1].lower()
+    if ext not in (".png", ".gif"):
+        raise SceneError("out", f"unsupported image extension {ext or '(none)'!r} in {path!r}; use .png or .gif")
+    folder = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(folder):
+        raise SceneError("out", f"folder {os.path.dirname(path) or '.'!r} of {path!r} does not exist")
+    return path
+
+
+def contact_sheet(images: list[np.ndarray], labels=None) -> np.ndarray:
+    """Images in a grid of about square shape, 4 px apart on white."""
+    if len(images) == 1:
+        return images[0]
+    cols = math.ceil(math.sqrt(len(images)))
+    rows = math.ceil(len(images) / cols)
+    h, w, _ = images[0].shape
+    gap = 4
+    sheet = np.full((rows * h + (rows + 1) * gap, cols * w + (cols + 1) * gap, 3), 255, np.uint8)
+    for k, img in enumerate(images):
+        r, c = divmod(k, cols)
+        sheet[gap + r * (h + gap) : gap + r * (h + gap) + h, gap + c * (w + gap) : gap + c * (w + gap) + w] = img
+    return sheet
+
+
+def write_images(path: str, images: list[np.ndarray], fps: float):
+    """A PNG (one image, or a contact sheet of several) or an animated GIF at ``fps``; written atomically."""
+    from PIL import Image
+
+    ext = os.path.splitext(path)[1].lower()
+    folder, base = os.path.split(os.path.abspath(path))
+    tmp = os.path.join(folder, f".{base}.tmp{os.getpid()}{ext}")
+    try:
+        if ext == ".png":
+            Image.fromarray(contact_sheet(images)).save(tmp, format="PNG")
+        else:
+            # GIF delays are whole centiseconds, and players show delays under 2 cs as 10 cs: above 50 fps
+            # every k-th frame is kept, and the delays alternate (e.g. 3, 3, 4 cs) so that the animation
+            # keeps the file's frame rate on average.
+            step = max(1, math.ceil(fps / 50.0))
+            kept = images[::step]
+            ticks = [round(k * step * 100.0 / fps) for k in range(len(kept) + 1)]
+            durations = [10 * max(2, b - a) for a, b in zip(ticks, ticks[1:], strict=False)]
+            pil = [Image.fromarray(img).convert("P", palette=Image.Palette.ADAPTIVE, colors=255) for img in kept]
+            pil[0].save(tmp, format="GIF", save_all=True, append_images=pil[1:], duration=durations, loop=0)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)

@@ -1,0 +1,167 @@
+"""Ray casting preview renderer: cloth triangles (a refitted ``wp.Mesh``), analytic spheres, planes as a
+checkered floor; two-sided Lambert shading with a shadowing key light and a fill light.
+
+One thread per sample: the image is rendered at ``supersample`` times its size in each direction and box
+filtered on the host (anti-aliasing). The two sides of the cloth get different colours, so folds read.
+"""
+
+import warp as wp
+
+wp.set_module_options({"enable_backward": False})
+
+MISS = 1.0e30
+KIND_NONE = 0
+KIND_CLOTH = 1
+KIND_SPHERE = 2
+KIND_PLANE = 3
+
+
+@wp.struct
+class Camera:
+    eye: wp.vec3
+    forward: wp.vec3
+    right: wp.vec3
+    up: wp.vec3
+    tan_half_fov: float
+    """Perspective: tan of half the vertical field of view. Orthographic: half the view height [m]."""
+    orthographic: int
+    width: int
+    height: int
+
+
+@wp.func
+def hit_sphere(o: wp.vec3, d: wp.vec3, c: wp.vec3, r: float):
+    oc = o - c
+    b = wp.dot(oc, d)
+    disc = b * b - (wp.dot(oc, oc) - r * r)
+    t = float(MISS)
+    if disc >= 0.0:
+        s = wp.sqrt(disc)
+        t0 = -b - s
+        t1 = -b + s
+        if t0 > 1.0e-5:
+            t = t0
+        elif t1 > 1.0e-5:
+            t = t1
+    return t
+
+
+@wp.func
+def first_hit(
+    mesh: wp.uint64,
+    has_mesh: int,
+    sphere_center: wp.array[wp.vec3],
+    sphere_radius: wp.array[float],
+    sphere_count: int,
+    plane: wp.array[wp.vec4],
+    plane_count: int,
+    o: wp.vec3,
+    d: wp.vec3,
+    with_planes: int,
+):
+    """Nearest hit along the ray: (t, kind, index, normal, front side)."""
+    best = float(MISS)
+    kind = int(KIND_NONE)
+    index = int(-1)
+    normal = wp.vec3(0.0, 1.0, 0.0)
+    front = int(1)
+    if has_mesh != 0:
+        q = wp.mesh_query_ray(mesh, o, d, best)
+        if q.result:
+            best = q.t
+            kind = KIND_CLOTH
+            index = q.face
+            n = wp.normalize(q.normal)
+            front = 1
+            if wp.dot(n, d) > 0.0:
+                n = -n
+                front = 0
+            normal = n
+    for k in range(sphere_count):
+        c = sphere_center[k]
+        t = hit_sphere(o, d, c, sphere_radius[k])
+        if t < best:
+            best = t
+            kind = KIND_SPHERE
+            index = k
+            normal = wp.normalize(o + d * t - c)
+            front = 1
+    if with_planes != 0:
+        for k in range(plane_count):
+            pl = plane[k]
+            n = wp.vec3(pl[0], pl[1], pl[2])
+            denom = wp.dot(n, d)
+            if denom < 0.0:  # seen from the free side only
+                t = (pl[3] - wp.dot(n, o)) / denom
+                if t > 1.0e-5 and t < best:
+                    best = t
+                    kind = KIND_PLANE
+                    index = k
+                    normal = n
+                    front = 1
+    return best, kind, index, normal, front
+
+
+@wp.kernel(grid_stride=False)
+def render_samples(
+    # Scene:
+    mesh: wp.uint64,
+    has_mesh: int,
+    sphere_center: wp.array[wp.vec3],
+    sphere_radius: wp.array[float],
+    sphere_count: int,
+    plane: wp.array[wp.vec4],
+    plane_count: int,
+    checker: float,
+    camera: Camera,
+    key_dir: wp.vec3,
+    fill_dir: wp.vec3,
+    cloth_front: wp.vec3,
+    cloth_back: wp.vec3,
+    # Out:
+    image: wp.array2d[wp.vec3],
+):
+    y, x = wp.tid()
+    # Pixel centre in [-1, 1], y up.
+    u = (2.0 * (float(x) + 0.5) / float(camera.width) - 1.0) * float(camera.width) / float(camera.height)
+    v = 1.0 - 2.0 * (float(y) + 0.5) / float(camera.height)
+    o = camera.eye
+    d = camera.forward
+    if camera.orthographic != 0:
+        o = camera.eye + (camera.right * u + camera.up * v) * camera.tan_half_fov
+    else:
+        d = wp.normalize(camera.forward + (camera.right * u + camera.up * v) * camera.tan_half_fov)
+
+    t, kind, index, n, front = first_hit(
+        mesh, has_mesh, sphere_center, sphere_radius, sphere_count, plane, plane_count, o, d, 1
+    )
+    # Sky: a vertical gradient.
+    color = wp.lerp(wp.vec3(0.93, 0.94, 0.96), wp.vec3(0.62, 0.72, 0.86), wp.clamp(d[1] * 1.5 + 0.3, 0.0, 1.0))
+    if kind != KIND_NONE:
+        p = o + d * t
+        albedo = wp.vec3(0.7, 0.7, 0.72)
+        if kind == KIND_CLOTH:
+            albedo = cloth_back
+            if front != 0:
+                albedo = cloth_front
+        elif kind == KIND_PLANE:
+            cx = int(wp.floor(p[0] / checker))
+            cz = int(wp.floor(p[2] / checker))
+            cy = int(wp.floor(p[1] / checker))
+            shade = 0.82
+            if (cx + cy + cz) % 2 != 0:
+                shade = 0.66
+            albedo = wp.vec3(shade, shade, shade * 0.97)
+        # Key light with a shadow ray (towards the light) against cloth and spheres.
+        to_key = -key_dir
+        lit = wp.max(wp.dot(n, to_key), 0.0)
+        if lit > 0.0:
+            ts, ks, _i, _n, _f = first_hit(
+                mesh, has_mesh, sphere_center, sphere_radius, sphere_count, plane, plane_count, p + n * 1.0e-4, to_key, 0
+            )
+            if ks != KIND_NONE:
+                lit = 0.0
+        fill = wp.max(wp.dot(n, -fill_dir), 0.0)
+        light = 0.22 + 0.78 * lit + 0.3 * fill
+        color = wp.cw_mul(albedo, wp.vec3(light, light, light))
+    image[y, x] = color

@@ -1,0 +1,134 @@
+"""Preview rendering: right size, not blank, silhouettes where the projection says, deterministic bytes,
+clear errors for bad input."""
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from helpers import grid_cloth, model_of
+
+from cloth_warp import Simulator, Sphere
+from cloth_warp.render import Frames, capture_frame, frames_from_simulator, render_frames
+
+SIZE = 96  # pixels: small keeps the CPU test fast
+
+
+def _flat_cloth_frames(sphere=None):
+    spheres = [sphere] if sphere else []
+    sim = Simulator(model_of([grid_cloth(9, center=(0.0, 0.5, 0.0), size=(1.0, 1.0))], "cpu", spheres=spheres))
+    frames = frames_from_simulator(sim)
+    capture_frame(frames, sim)
+    return frames
+
+
+def _cloth_mask(img):
+    r, b = img[..., 0].astype(int), img[..., 2].astype(int)
+    return (r - b) > 50  # the cloth's front colour is red; floor and sky are grey and blue
+
+
+def test_image_size_and_not_blank():
+    (img,) = render_frames(_flat_cloth_frames(), size=(SIZE + 20, SIZE), device="cpu")
+    assert img.shape == (SIZE, SIZE + 20, 3) and img.dtype == np.uint8
+    assert img.std() > 10
+
+
+def test_top_view_silhouette_matches_orthographic_projection():
+    """A 1 m square seen from the top with the orthographic camera: the camera spans 1.05 x the cloth's
+    half size, so the cloth covers a centred square of SIZE / 1.05 pixels."""
+    (img,) = render_frames(_flat_cloth_frames(), view="top", size=(SIZE, SIZE), device="cpu")
+    mask = _cloth_mask(img)
+    side = SIZE / 1.05
+    # Anti-aliased edges blend one pixel around the border: allow that ring.
+    assert abs(mask.sum() - side * side) <= 4 * side
+    ys, xs = np.nonzero(mask)
+    assert abs(xs.mean() - (SIZE - 1) / 2) < 1 and abs(ys.mean() - (SIZE - 1) / 2) < 1
+
+
+def test_sphere_appears_where_it_should():
+    """Top view: the sphere (above the cloth) hides a disc of its radius at its projected centre."""
+    sphere = Sphere(center=(0.25, 1.0, -0.2), radius=0.15)
+    with_sphere = render_frames(_flat_cloth_frames(sphere), view="top", size=(SIZE, SIZE), device="cpu")[0]
+    frames = _flat_cloth_frames(sphere)
+    frames.sphere_radius[:] = 1e-6  # same camera, sphere too small to see
+    without = render_frames(frames, view="top", size=(SIZE, SIZE), device="cpu")[0]
+    # Where the cloth was visible and is not any more (its shadow on the cloth stays cloth-coloured).
+    hidden = _cloth_mask(without) & ~_cloth_mask(with_sphere)
+    # The orthographic camera spans 1.05 x 0.5 m from the centre; +x is right, -z is up in the image.
+    scale = SIZE / 2 / (1.05 * 0.5)
+    expected_x = SIZE / 2 * (1 + 0.25 / 0.525) - 0.5
+    expected_y = SIZE / 2 * (1 - 0.2 / 0.525) - 0.5
+    ys, xs = np.nonzero(hidden)
+    assert abs(xs.mean() - expected_x) < 1.0 and abs(ys.mean() - expected_y) < 1.0
+    # Its area: a disc of the radius, within the anti-aliased rim (15%).
+    assert hidden.sum() == pytest.approx(np.pi * (0.15 * scale) ** 2, rel=0.15)
+
+
+def test_same_input_renders_same_bytes_on_cpu():
+    a = render_frames(_flat_cloth_frames(), size=(SIZE, SIZE), device="cpu")[0]
+    b = render_frames(_flat_cloth_frames(), size=(SIZE, SIZE), device="cpu")[0]
+    assert a.tobytes() == b.tobytes()
+
+
+def _cli(*args, cwd):
+    return subprocess.run([sys.executable, "-m", "cloth_warp", *args], capture_output=True, text=True, cwd=cwd, timeout=600)
+
+
+def test_render_command_png_and_gif(tmp_path):
+    from PIL import Image
+
+    usd = tmp_path / "demo.usda"
+    assert _cli("demo", "--out", str(usd), "--frames", "4", "--device", "cpu", "--quiet", cwd=tmp_path).returncode == 0
+    result = _cli("render", str(usd), "--out", "sheet.png", "--frames", "0:5:2", "--size", "64", "48", cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    with Image.open(tmp_path / "sheet.png") as img:
+        assert img.size == (2 * 64 + 3 * 4, 2 * 48 + 3 * 4)  # three frames on a 2 x 2 contact sheet
+    result = _cli("render", str(usd), "--out", "anim.gif", "--size", "64", "48", "--camera", "side", cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    with Image.open(tmp_path / "anim.gif") as gif:
+        # 60 fps is faster than GIF players go (50): every second frame, at 30 a second on average.
+        assert gif.n_frames == 3 and gif.size == (64, 48)
+        total = 0
+        for k in range(gif.n_frames):
+            gif.seek(k)
+            total += gif.info["duration"]
+        assert total == pytest.approx(3 * 2 * 1000 / 60, abs=10)
+
+
+def test_preview_while_simulating(tmp_path):
+    result = _cli("demo", "--out", "d.usdc", "--frames", "3", "--device", "cpu", "--preview", "p.gif", cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    from PIL import Image
+
+    with Image.open(tmp_path / "p.gif") as gif:
+        assert gif.n_frames == 2  # frames 0 and 2 of 0-3 at 60 fps
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["render", "missing.usda", "--out", "o.png"], "input: no such file: 'missing.usda'"),
+        (["render", "empty.usda", "--out", "o.png"], "contains no UsdGeom.Mesh to render"),
+        (["render", "demo.usda", "--out", "o.png", "--camera", "fisheye"], "--camera: must be auto, front, side or top"),
+        (["render", "demo.usda", "--out", "o.png", "--frames", "9:2:0"], "frames: '9:2:0' is not START:STOP:STEP"),
+        (["render", "demo.usda", "--out", "o.png", "--frames", "50:60"], "selects no frame of the 3 in the file"),
+        (["render", "demo.usda", "--out", "o.jpg"], "unsupported image extension '.jpg'"),
+        (["render", "demo.usda", "--out", "o.png", "--copy", "2"], "has no batch copy 2"),
+    ],
+)
+def test_bad_render_input_is_one_line_and_exit_2(tmp_path, args, message):
+    from pxr import Usd
+
+    Usd.Stage.CreateNew(str(tmp_path / "empty.usda")).Save()
+    assert _cli("demo", "--out", "demo.usda", "--frames", "2", "--device", "cpu", "--quiet", cwd=tmp_path).returncode == 0
+    before = set(os.listdir(tmp_path))
+    result = _cli(*args, cwd=tmp_path)
+    lines = [line for line in result.stderr.strip().splitlines() if not line.startswith("Warp CUDA warning")]
+    assert result.returncode == 2 and len(lines) == 1 and message in lines[0], result.stderr
+    assert set(os.listdir(tmp_path)) == before
+
+
+def test_frames_type_is_plain_data():
+    f = Frames(triangles=np.zeros((0, 3), np.int32))
+    assert f.points == [] and f.fps == 24.0
