@@ -214,6 +214,59 @@ def run_case(case, device, factories, rounds, target_s, method="auto"):
     return record
 
 
+def run_render_case(device, dim=128, size=512, rounds=5):
+    """Time of one preview frame (size x size pixels) of a dim x dim cloth draped on a sphere."""
+    import cloth_warp as cw
+    from cloth_warp.render import Renderer, capture_frame, frames_from_simulator, make_camera
+
+    scene = cw.Scene(
+        cloths=[cw.Cloth(name="c", resolution=(dim, dim), size=(1.0, 1.0), center=(0, 1.0, 0), mass=0.3)],
+        spheres=[cw.Sphere(center=(0, 0.5, 0), radius=0.3)],
+        planes=[cw.Plane()],
+    )
+    sim = cw.Simulator.from_scene(scene, device=device)
+    sim.step(20)
+    frames = frames_from_simulator(sim)
+    capture_frame(frames, sim)
+    renderer = Renderer(device, size, size)
+    camera = make_camera("auto", frames.points[0].min(0), frames.points[0].max(0), size, size)
+
+    def once():
+        renderer.render(
+            camera,
+            frames.triangles,
+            sim.state.particle_q,
+            frames.sphere_centers[0],
+            frames.sphere_radius,
+            frames.planes,
+            0.1,
+        )
+
+    t0 = time.perf_counter()
+    once()
+    jit = time.perf_counter() - t0
+    times = []
+    for _ in range(rounds):
+        t0 = time.perf_counter()
+        once()
+        times.append(time.perf_counter() - t0)
+    import warp as wp
+
+    dev = wp.get_device(device)
+    return {
+        "case": f"render-{dim}-{size}px",
+        "device": str(dev),
+        "gpu": dev.name if dev.is_cuda else None,
+        "date": datetime.date.today().isoformat(),
+        "grid": dim,
+        "image": [size, size],
+        "samples_per_pixel": renderer.ss * renderer.ss,
+        "frame_ms_median": statistics.median(times) * 1e3,
+        "frame_ms_all": [t * 1e3 for t in times],
+        "jit_s": jit,
+    }
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.run", description=__doc__.splitlines()[0])
     parser.add_argument("--device", default="cpu", help='"cpu" or "cuda" (cuda:0)')
@@ -269,6 +322,13 @@ def main(argv=None) -> int:
         if out:
             out.write(json.dumps(record) + "\n")
             out.flush()
+    if not args.cases or any(c.startswith("render") for c in args.cases.split(",")):
+        record = run_render_case(device, rounds=3 if args.quick else 5)
+        print(
+            f"{record['case']:<18}{'':>10}{record['frame_ms_median']:>10.3f}{'':>33}{record['jit_s']:>7.1f}", flush=True
+        )
+        if out:
+            out.write(json.dumps(record) + "\n")
     if out:
         out.close()
     return 1 if failed else 0

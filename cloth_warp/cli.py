@@ -1,4 +1,5 @@
-"""The ``cloth-warp`` command: ``run`` a scene file or the built-in ``demo``, written to USD.
+"""The ``cloth-warp`` command: ``run`` a scene file, the built-in ``demo``, ``resume`` a checkpoint, or
+``render`` a USD file to pictures.
 
 Exit status: 0 done; 1 the simulation failed while running (the frames so far are kept); 2 bad input
 (one line naming the field and value, nothing written); 130 interrupted (the frames so far are kept).
@@ -19,18 +20,24 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"cloth-warp {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
 
-    def common(p):
+    def common(p, frames_help="frames to simulate (default: the scene's)"):
         p.add_argument("--out", required=True, help="output file: .usda (text), .usdc (binary) or .usd")
-        p.add_argument("--frames", type=int, help="frames to simulate (default: the scene's)")
+        p.add_argument("--frames", type=int, help=frames_help)
         p.add_argument("--device", help='Warp device: "auto" (default: CUDA when present, else CPU), "cpu", "cuda:0"')
         p.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
         p.add_argument("--preview", help="also render the frames while simulating, to this .gif or .png")
+        p.add_argument("--checkpoint", help="save the full state to this file (.npz) every --checkpoint-every frames")
+        p.add_argument("--checkpoint-every", type=int, default=100, metavar="N", help="frames between checkpoints")
 
     run = sub.add_parser("run", help="simulate a scene file (TOML)")
     run.add_argument("scene", help="scene file (.toml)")
     common(run)
     demo = sub.add_parser("demo", help="simulate the built-in demo: a cloth pinned at two corners falls onto a sphere")
     common(demo)
+    resume = sub.add_parser("resume", help="continue a run from a checkpoint")
+    resume.add_argument("checkpoint_file", metavar="CHECKPOINT", help="a checkpoint written by --checkpoint")
+    common(resume, frames_help="frames in total, counted from the run's start (default: the scene's)")
+    resume.add_argument("--scene", help="refuse the checkpoint unless it was made from this scene file")
     render = sub.add_parser("render", help="render frames of a USD file to a PNG (contact sheet) or GIF")
     render.add_argument("input", help="a .usda/.usdc file written by cloth-warp (or any with meshes)")
     render.add_argument("--out", required=True, help="output image: .png or .gif")
@@ -53,46 +60,96 @@ def main(argv=None) -> int:
 
     # Warp logs every kernel load at INFO level; the command prints its own summary instead.
     wp.config.log_level = wp.LOG_ERROR
-    from .scene import demo_scene, load_scene
+    if args.command == "render":
+        return _render(args)
+    return _simulate(args)
+
+
+def _load(args):
+    """(scene, scene source, base_dir, checkpoint or None) for run, demo and resume."""
+    import os
+
+    from .checkpoint import read_checkpoint, scene_hash
+    from .scene import demo_scene, load_scene, scene_from_dict, tomllib
+
+    if args.command == "demo":
+        return demo_scene(), "demo", ".", None
+    if args.command == "run":
+        scene = load_scene(args.scene)
+        with open(args.scene, encoding="utf-8") as f:
+            return scene, f.read(), os.path.dirname(os.path.abspath(args.scene)), None
+    meta, arrays = read_checkpoint(args.checkpoint_file)
+    source = arrays["scene_source"].tobytes().decode()
+    if args.scene is not None:
+        load_scene(args.scene)  # a bad scene file is reported as such
+        with open(args.scene, encoding="utf-8") as f:
+            if scene_hash(f.read()) != meta["scene_sha256"]:
+                raise SceneError(
+                    "checkpoint", f"{args.checkpoint_file!r} was made from another scene than {args.scene!r}"
+                )
+    scene = demo_scene() if source == "demo" else scene_from_dict(tomllib.loads(source), base_dir=meta["base_dir"])
+    return scene, source, meta["base_dir"], (meta, arrays)
+
+
+def _simulate(args) -> int:
+    from .checkpoint import restore, save_checkpoint
     from .simulator import Simulator
     from .usd import check_output_path, simulate_to_usd
 
-    if args.command == "render":
-        return _render(args)
     try:
         if args.frames is not None and args.frames < 1:
             raise SceneError("--frames", f"must be >= 1, got {args.frames}")
+        if args.checkpoint_every < 1:
+            raise SceneError("--checkpoint-every", f"must be >= 1, got {args.checkpoint_every}")
         check_output_path(args.out)
         if args.preview:
             from .render import check_image_path
 
             check_image_path(args.preview)
-        scene = load_scene(args.scene) if args.command == "run" else demo_scene()
-        frames = args.frames if args.frames is not None else scene.simulation.frames
+        if args.checkpoint:
+            import os
+
+            folder = os.path.dirname(os.path.abspath(args.checkpoint))
+            if not os.path.isdir(folder):
+                raise SceneError("--checkpoint", f"folder of {args.checkpoint!r} does not exist")
+        scene, source, base_dir, checkpoint = _load(args)
+        total = args.frames if args.frames is not None else scene.simulation.frames
         started = time.perf_counter()
         sim = Simulator.from_scene(scene, device=args.device)
+        if checkpoint is not None:
+            restore(sim, *checkpoint)
+            if total <= sim.frame:
+                raise SceneError(
+                    "--frames", f"the checkpoint is at frame {sim.frame}; ask for more than {sim.frame} in total"
+                )
+        frames = total - sim.frame
     except (SceneError, StabilityError) as err:
         return _fail(str(err), 2)
 
     if not args.quiet:
         print(f"cloth-warp: {sim.stability_summary()}, device {sim.device}", file=sys.stderr)
+    spacing = scene.batch.spacing if scene.batch is not None else (0.0, 0.0, 0.0)
+    hooks = []
+    preview = None
+    if args.preview:
+        from .render import capture_frame, frames_from_simulator
+
+        preview = frames_from_simulator(sim)
+        hooks.append(lambda s: capture_frame(preview, s, spacing))
+    if args.checkpoint:
+        every = args.checkpoint_every
+        hooks.append(lambda s: s.frame % every == 0 and save_checkpoint(args.checkpoint, s, source, base_dir))
+
+    def on_frame(s):
+        for hook in hooks:
+            hook(s)
+
     try:
-        spacing = scene.batch.spacing if scene.batch is not None else (0.0, 0.0, 0.0)
-        preview = None
-        if args.preview:
-            from .render import capture_frame, frames_from_simulator
-
-            preview = frames_from_simulator(sim)
-
-            def on_frame(s):
-                capture_frame(preview, s, spacing)
-        path = simulate_to_usd(
-            sim, args.out, frames, progress=not args.quiet, spacing=spacing, on_frame=on_frame if preview else None
-        )
+        path = simulate_to_usd(sim, args.out, frames, progress=not args.quiet, spacing=spacing, on_frame=on_frame)
     except KeyboardInterrupt as err:
         kept = getattr(err, "partial_output", None)
         return _fail(
-            f"interrupted at frame {sim.frame}" + (f"; frames 0-{sim.frame} kept in {kept}" if kept else ""), 130
+            f"interrupted at frame {sim.frame}" + (f"; frames up to {sim.frame} kept in {kept}" if kept else ""), 130
         )
     except (SimulationError, ClothWarpError) as err:
         kept = getattr(err, "partial_output", None)
@@ -106,14 +163,13 @@ def main(argv=None) -> int:
             images = images[-1:]
         write_images(args.preview, images, sim.fps)
         if not args.quiet:
-            print(f"cloth-warp: preview of {len(images)} frames -> {args.preview}", file=sys.stderr)
+            print(f"cloth-warp: preview of {len(preview.points)} frames -> {args.preview}", file=sys.stderr)
     if not args.quiet:
         m = sim.model
         print(
             f"cloth-warp: {m.particle_count} particles, {m.spring_count} springs"
             + (f" in {m.world_count} copies" if m.world_count > 1 else "")
-            + f", {sim.substeps} substeps/frame, "
-            f"{frames} frames in {seconds:.2f} s -> {path}",
+            + f", {sim.substeps} substeps/frame, {frames} frames in {seconds:.2f} s -> {path}",
             file=sys.stderr,
         )
     return 0

@@ -111,7 +111,11 @@ class Renderer:
         from .kernels.render import render_samples
 
         d = self.device
-        pts = points if isinstance(points, wp.array) else wp.array(np.asarray(points, np.float32), dtype=wp.vec3, device=d)
+        pts = (
+            points
+            if isinstance(points, wp.array)
+            else wp.array(np.asarray(points, np.float32), dtype=wp.vec3, device=d)
+        )
         has_mesh = int(len(triangles) > 0)
         if has_mesh:
             if self._mesh is None or self._mesh.points.shape[0] != pts.shape[0]:
@@ -159,7 +163,9 @@ def render_frames(frames: Frames, *, view: str = "auto", size=(512, 512), device
     images = []
     for k, points in enumerate(frames.points):
         centers = frames.sphere_centers[k] if frames.sphere_centers else np.zeros((0, 3))
-        images.append(renderer.render(camera, frames.triangles, points, centers, frames.sphere_radius, frames.planes, checker))
+        images.append(
+            renderer.render(camera, frames.triangles, points, centers, frames.sphere_radius, frames.planes, checker)
+        )
     return images
 
 
@@ -265,7 +271,9 @@ def load_usd_frames(path: str, frames: str | None = None, copy: int | None = Non
             pts.append(p @ m[:3, :3] + m[3, :3])
         result.points.append(np.concatenate(pts).astype(np.float32))
         result.sphere_centers.append(
-            np.array([np.array(cache.GetLocalToWorldTransform(s.GetPrim()))[3, :3] for s in spheres], np.float32).reshape(-1, 3)
+            np.array(
+                [np.array(cache.GetLocalToWorldTransform(s.GetPrim()))[3, :3] for s in spheres], np.float32
+            ).reshape(-1, 3)
         )
     return result
 

@@ -126,6 +126,9 @@ class Simulation:
     """Substeps per frame, or ``"auto"`` to pick enough for the explicit stability limit."""
     allow_unstable: bool = False
     """Accept an explicit ``substeps`` beyond the stability limit (the run may explode)."""
+    deterministic: bool = False
+    """Bitwise reproducible runs: refuses the one method (``atomic``) whose float sums depend on thread
+    timing. The default methods are deterministic already, so this costs nothing unless atomic was asked."""
     gravity: tuple[float, float, float] = (0.0, -9.8, 0.0)
     """Gravitational acceleration [m/s^2]."""
     drag: float = 0.0
@@ -141,8 +144,9 @@ class Simulation:
                 raise SceneError("substeps", f'must be "auto" or an integer >= 1, got {self.substeps!r}')
         else:
             self.substeps = _integer("substeps", self.substeps, 1)
-        if not isinstance(self.allow_unstable, bool):
-            raise SceneError("allow_unstable", f"must be true or false, got {_repr(self.allow_unstable)}")
+        for name in ("allow_unstable", "deterministic"):
+            if not isinstance(getattr(self, name), bool):
+                raise SceneError(name, f"must be true or false, got {_repr(getattr(self, name))}")
         self.gravity = _vector("gravity", self.gravity)
         self.drag = _non_negative("drag", self.drag)
         self.device = _string("device", self.device)

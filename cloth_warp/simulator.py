@@ -60,6 +60,8 @@ class Simulator:
         drag: air drag rate [1/s].
         allow_unstable: accept an explicit ``substeps`` beyond the stability limit.
         use_graph: capture a frame's substeps in a CUDA graph (CUDA devices only).
+        deterministic: refuse the non-deterministic ``atomic`` method (every other method is bitwise
+            reproducible run to run).
         per_world: parameter path -> one value per world (a batch's ``vary``), applied before the
             stability analysis, so the substeps follow the stiffest copy.
         method: how a substep is computed: ``"atomic"`` (per-spring forces with atomics, then integration
@@ -83,6 +85,7 @@ class Simulator:
         use_graph: bool = True,
         method: str = "auto",
         per_world: dict | None = None,
+        deterministic: bool = False,
     ):
         self.model = model
         self.device = model.device
@@ -91,6 +94,8 @@ class Simulator:
         self.allow_unstable = allow_unstable
         self.use_graph = use_graph and self.device.is_cuda
         self.method = self._pick_method(method)
+        if deterministic and self.method == "atomic":
+            raise SceneError("method", "'atomic' sums forces in thread order and is not deterministic; use another")
         if self.method in ("gather", "block"):
             _ = model.adjacency  # built now: it must not be first touched inside a graph capture
         self.control = model.control()
@@ -151,7 +156,12 @@ class Simulator:
             worlds = scene.batch.count
         model = ModelBuilder.from_scene(scene).finalize(dev, worlds=worlds)
         options = dict(
-            fps=sim.fps, substeps=sim.substeps, gravity=sim.gravity, drag=sim.drag, allow_unstable=sim.allow_unstable
+            fps=sim.fps,
+            substeps=sim.substeps,
+            gravity=sim.gravity,
+            drag=sim.drag,
+            allow_unstable=sim.allow_unstable,
+            deterministic=sim.deterministic,
         )
         if scene.batch is not None and scene.batch.vary:
             if worlds != scene.batch.count:

@@ -62,9 +62,9 @@ def first_hit(
     """Nearest hit along the ray: (t, kind, index, normal, front side)."""
     best = float(MISS)
     kind = int(KIND_NONE)
-    index = int(-1)
+    index = -1
     normal = wp.vec3(0.0, 1.0, 0.0)
-    front = int(1)
+    front = 1
     if has_mesh != 0:
         q = wp.mesh_query_ray(mesh, o, d, best)
         if q.result:
@@ -157,7 +157,16 @@ def render_samples(
         lit = wp.max(wp.dot(n, to_key), 0.0)
         if lit > 0.0:
             ts, ks, _i, _n, _f = first_hit(
-                mesh, has_mesh, sphere_center, sphere_radius, sphere_count, plane, plane_count, p + n * 1.0e-4, to_key, 0
+                mesh,
+                has_mesh,
+                sphere_center,
+                sphere_radius,
+                sphere_count,
+                plane,
+                plane_count,
+                p + n * 1.0e-4,
+                to_key,
+                0,
             )
             if ks != KIND_NONE:
                 lit = 0.0

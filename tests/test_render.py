@@ -72,7 +72,9 @@ def test_same_input_renders_same_bytes_on_cpu():
 
 
 def _cli(*args, cwd):
-    return subprocess.run([sys.executable, "-m", "cloth_warp", *args], capture_output=True, text=True, cwd=cwd, timeout=600)
+    return subprocess.run(
+        [sys.executable, "-m", "cloth_warp", *args], capture_output=True, text=True, cwd=cwd, timeout=600
+    )
 
 
 def test_render_command_png_and_gif(tmp_path):
@@ -110,7 +112,10 @@ def test_preview_while_simulating(tmp_path):
     [
         (["render", "missing.usda", "--out", "o.png"], "input: no such file: 'missing.usda'"),
         (["render", "empty.usda", "--out", "o.png"], "contains no UsdGeom.Mesh to render"),
-        (["render", "demo.usda", "--out", "o.png", "--camera", "fisheye"], "--camera: must be auto, front, side or top"),
+        (
+            ["render", "demo.usda", "--out", "o.png", "--camera", "fisheye"],
+            "--camera: must be auto, front, side or top",
+        ),
         (["render", "demo.usda", "--out", "o.png", "--frames", "9:2:0"], "frames: '9:2:0' is not START:STOP:STEP"),
         (["render", "demo.usda", "--out", "o.png", "--frames", "50:60"], "selects no frame of the 3 in the file"),
         (["render", "demo.usda", "--out", "o.jpg"], "unsupported image extension '.jpg'"),
@@ -121,7 +126,9 @@ def test_bad_render_input_is_one_line_and_exit_2(tmp_path, args, message):
     from pxr import Usd
 
     Usd.Stage.CreateNew(str(tmp_path / "empty.usda")).Save()
-    assert _cli("demo", "--out", "demo.usda", "--frames", "2", "--device", "cpu", "--quiet", cwd=tmp_path).returncode == 0
+    assert (
+        _cli("demo", "--out", "demo.usda", "--frames", "2", "--device", "cpu", "--quiet", cwd=tmp_path).returncode == 0
+    )
     before = set(os.listdir(tmp_path))
     result = _cli(*args, cwd=tmp_path)
     lines = [line for line in result.stderr.strip().splitlines() if not line.startswith("Warp CUDA warning")]

@@ -1,0 +1,87 @@
+"""Checkpoint and resume: bitwise identical on the CPU, refused for another scene or a corrupted file."""
+
+import subprocess
+import sys
+
+import numpy as np
+
+SCENE = """
+[simulation]
+frames = 12
+[[cloth]]
+name = "sheet"
+resolution = [10, 10]
+center = [0.0, 0.8, 0.0]
+pin = "top-corners"
+[[sphere]]
+center = [0.0, 0.4, 0.1]
+radius = 0.25
+keyframes = [[0.0, [0.0, 0.4, 0.1]], [0.2, [0.1, 0.45, 0.1]]]
+[[plane]]
+"""
+
+
+def _cli(*args, cwd):
+    return subprocess.run(
+        [sys.executable, "-m", "cloth_warp", *args], capture_output=True, text=True, cwd=cwd, timeout=600
+    )
+
+
+def _points(path, t):
+    from pxr import Usd, UsdGeom
+
+    stage = Usd.Stage.Open(str(path))
+    return np.asarray(UsdGeom.Mesh(stage.GetPrimAtPath("/World/sheet")).GetPointsAttr().Get(t))
+
+
+def test_resume_is_bitwise_identical_on_cpu(tmp_path):
+    (tmp_path / "s.toml").write_text(SCENE)
+    assert _cli("run", "s.toml", "--out", "full.usdc", "--device", "cpu", "--quiet", cwd=tmp_path).returncode == 0
+    first = _cli(
+        "run", "s.toml", "--out", "first.usdc", "--frames", "6", "--checkpoint", "ck.npz", "--checkpoint-every", "3",
+        "--device", "cpu", "--quiet", cwd=tmp_path,
+    )  # fmt: skip
+    assert first.returncode == 0, first.stderr
+    resumed = _cli("resume", "ck.npz", "--out", "rest.usdc", "--device", "cpu", "--quiet", cwd=tmp_path)
+    assert resumed.returncode == 0, resumed.stderr
+    from pxr import Usd
+
+    stage = Usd.Stage.Open(str(tmp_path / "rest.usdc"))
+    assert (stage.GetStartTimeCode(), stage.GetEndTimeCode()) == (6.0, 12.0)
+    for t in (6, 9, 12):
+        assert np.array_equal(_points(tmp_path / "rest.usdc", t), _points(tmp_path / "full.usdc", t))
+
+
+def test_checkpoint_of_another_scene_or_corrupted_is_refused(tmp_path):
+    (tmp_path / "s.toml").write_text(SCENE)
+    (tmp_path / "other.toml").write_text(SCENE.replace("radius = 0.25", "radius = 0.3"))
+    ok = _cli("run", "s.toml", "--out", "a.usda", "--frames", "2", "--checkpoint", "ck.npz", "--checkpoint-every", "1",
+              "--device", "cpu", "--quiet", cwd=tmp_path)  # fmt: skip
+    assert ok.returncode == 0, ok.stderr
+    result = _cli("resume", "ck.npz", "--scene", "other.toml", "--out", "b.usda", cwd=tmp_path)
+    assert result.returncode == 2 and "was made from another scene than 'other.toml'" in result.stderr
+    assert (
+        _cli(
+            "resume", "ck.npz", "--scene", "s.toml", "--out", "b.usda", "--device", "cpu", "--quiet", cwd=tmp_path
+        ).returncode
+        == 0
+    )
+    data = bytearray((tmp_path / "ck.npz").read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    (tmp_path / "bad.npz").write_bytes(bytes(data))
+    result = _cli("resume", "bad.npz", "--out", "c.usda", cwd=tmp_path)
+    assert result.returncode == 2 and ("corrupted" in result.stderr)
+    (tmp_path / "junk.npz").write_text("not a checkpoint")
+    result = _cli("resume", "junk.npz", "--out", "c.usda", cwd=tmp_path)
+    assert result.returncode == 2 and "is not a cloth-warp checkpoint or is corrupted" in result.stderr
+    result = _cli("resume", "ck.npz", "--out", "c.usda", "--frames", "1", cwd=tmp_path)
+    assert result.returncode == 2 and "the checkpoint is at frame 2" in result.stderr
+    assert not (tmp_path / "c.usda").exists()
+
+
+def test_runs_are_bitwise_reproducible_across_processes(tmp_path):
+    """deterministic = true: two separate processes write byte-identical output."""
+    (tmp_path / "s.toml").write_text(SCENE.replace("frames = 12", "frames = 8\ndeterministic = true"))
+    for name in ("one.usdc", "two.usdc"):
+        assert _cli("run", "s.toml", "--out", name, "--device", "cpu", "--quiet", cwd=tmp_path).returncode == 0
+    assert (tmp_path / "one.usdc").read_bytes() == (tmp_path / "two.usdc").read_bytes()

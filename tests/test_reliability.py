@@ -1,0 +1,104 @@
+"""Faults while running: a blow-up is caught within a frame and named; the frames so far survive as a valid
+file that never clobbers an existing one; Ctrl-C keeps them too."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+from helpers import validate_usd
+
+UNSTABLE = """
+[simulation]
+frames = 200
+substeps = 1
+allow_unstable = true
+[[cloth]]
+name = "flag"
+resolution = [8, 8]
+pin = "top-edge"
+orientation = "xy"
+stretch = { ke = 5000.0, kd = 0.0 }
+"""
+
+
+def _cli(*args, cwd):
+    return subprocess.run(
+        [sys.executable, "-m", "cloth_warp", *args], capture_output=True, text=True, cwd=cwd, timeout=600
+    )
+
+
+def _time_codes(path):
+    from pxr import Usd
+
+    stage = Usd.Stage.Open(str(path))
+    return stage.GetStartTimeCode(), stage.GetEndTimeCode()
+
+
+def test_blow_up_is_named_and_frames_so_far_are_kept(tmp_path):
+    (tmp_path / "bad.toml").write_text(UNSTABLE)
+    result = _cli("run", "bad.toml", "--out", "out.usda", "--device", "cpu", cwd=tmp_path)
+    assert result.returncode == 1
+    message = result.stderr.strip().splitlines()[-1]
+    assert "cloth 'flag' became non-finite or ran away" in message and "stability limit" in message
+    frame = int(message.split("frame ")[1].split(":")[0])
+    assert 1 <= frame < 200
+    assert f"frames 0-{frame - 1} kept in" in message
+    # The file holds exactly the good frames, all finite, and is valid.
+    validate_usd(tmp_path / "out.usda", expected_samples=frame)
+    assert _time_codes(tmp_path / "out.usda") == (0.0, frame - 1)
+    assert sorted(os.listdir(tmp_path)) == ["bad.toml", "out.usda"]  # no temporary file left
+
+
+def test_failed_run_never_clobbers_an_existing_file(tmp_path):
+    (tmp_path / "bad.toml").write_text(UNSTABLE)
+    (tmp_path / "out.usda").write_text("#usda 1.0\n")
+    result = _cli("run", "bad.toml", "--out", "out.usda", "--device", "cpu", cwd=tmp_path)
+    assert result.returncode == 1 and "out.partial.usda" in result.stderr
+    assert (tmp_path / "out.usda").read_text() == "#usda 1.0\n"
+    validate_usd(tmp_path / "out.partial.usda")
+
+
+def test_ctrl_c_keeps_the_frames_so_far(tmp_path):
+    scene = tmp_path / "long.toml"
+    scene.write_text('[simulation]\nframes = 100000\n[[cloth]]\nname = "c"\nresolution = [16, 16]\npin = "corners"\n')
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "cloth_warp", "run", str(scene), "--out", "long.usdc", "--device", "cpu", "--quiet"],
+        cwd=tmp_path,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    # Wait until it is simulating (the temporary file appears), then interrupt.
+    deadline = time.time() + 120
+    while time.time() < deadline and not any(".tmp" in f for f in os.listdir(tmp_path)):
+        time.sleep(0.1)
+    time.sleep(1.0)
+    t0 = time.time()
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert time.time() - t0 < 5.0  # within a second or two, and then some for a loaded CI machine
+    assert "interrupted at frame" in err and "kept in" in err
+    start, end = _time_codes(tmp_path / "long.usdc")
+    assert start == 0.0 and end >= 1
+    validate_usd(tmp_path / "long.usdc", expected_samples=int(end) + 1)
+    assert not [f for f in os.listdir(tmp_path) if ".tmp" in f]
+
+
+def test_error_names_the_batch_copy():
+    import pytest
+
+    from cloth_warp import Cloth, Scene, SimulationError, Simulator
+    from cloth_warp.scene import Batch, Simulation
+
+    scene = Scene(
+        simulation=Simulation(substeps=4, allow_unstable=True),
+        cloths=[Cloth(name="c", resolution=(6, 6), pin="top-corners")],
+        batch=Batch(count=3, vary={"cloth.c.stretch.ke": [10.0, 10.0, 1e6]}),
+    )
+    sim = Simulator.from_scene(scene, device="cpu")
+    with pytest.raises(SimulationError, match=r"cloth 'c' \(batch copy 2\)"):
+        sim.step(50)
+    assert np.isfinite(sim.positions("c")[0]).all()
