@@ -219,13 +219,20 @@ def run_render_case(device, dim=128, size=512, rounds=5):
     import cloth_warp as cw
     from cloth_warp.render import Renderer, capture_frame, frames_from_simulator, make_camera
 
-    scene = cw.Scene(
-        cloths=[cw.Cloth(name="c", resolution=(dim, dim), size=(1.0, 1.0), center=(0, 1.0, 0), mass=0.3)],
-        spheres=[cw.Sphere(center=(0, 0.5, 0), radius=0.3)],
-        planes=[cw.Plane()],
+    soft = cw.Springs(ke=50.0, kd=0.001)
+    cloth = cw.Cloth(
+        name="c",
+        resolution=(dim, dim),
+        size=(1.0, 1.0),
+        center=(0, 0.85, 0),
+        mass=2.0,
+        stretch=soft,
+        shear=soft,
+        bend=soft,
     )
+    scene = cw.Scene(cloths=[cloth], spheres=[cw.Sphere(center=(0, 0.5, 0), radius=0.3)], planes=[cw.Plane()])
     sim = cw.Simulator.from_scene(scene, device=device)
-    sim.step(20)
+    sim.step(6)  # the cloth reaches the sphere: a draped, folded shape to render
     frames = frames_from_simulator(sim)
     capture_frame(frames, sim)
     renderer = Renderer(device, size, size)

@@ -347,6 +347,72 @@ def check_output_path(path) -> str:
     return path
 
 
+class FrameExporter:
+    """Writes frames to a :class:`UsdWriter` on a background thread, so export does not stall simulation.
+
+    :meth:`submit` starts an asynchronous device-to-host copy of the positions into one of a few pinned
+    host buffers (on CUDA) and returns at once; the thread waits for that copy and writes the frame while
+    the simulation runs the next one. At most ``depth`` frames are in flight; an error in the writer is
+    raised in the simulating thread at the next :meth:`submit` or at :meth:`finish`.
+    """
+
+    def __init__(self, writer: UsdWriter, sim, depth: int = 3):
+        import queue
+        import threading
+
+        import warp as wp
+
+        self.writer = writer
+        self.device = sim.device
+        n = sim.model.particle_count
+        pinned = self.device.is_cuda
+        self.buffers = [wp.empty(n, dtype=wp.vec3, device="cpu", pinned=pinned) for _ in range(depth)]
+        self.free = queue.Queue()
+        for k in range(depth):
+            self.free.put(k)
+        self.work = queue.Queue()
+        self.error: BaseException | None = None
+        self.thread = threading.Thread(target=self._run, name="cloth-warp-usd", daemon=True)
+        self.thread.start()
+
+    def submit(self, time_code: int, positions, sphere_centers=None):
+        import warp as wp
+
+        if self.error is not None:
+            raise self.error
+        k = self.free.get()
+        wp.copy(self.buffers[k], positions)
+        event = wp.Event(self.device) if self.device.is_cuda else None
+        if event is not None:
+            wp.record_event(event)
+        self.work.put((time_code, k, event, sphere_centers))
+
+    def _run(self):
+        import warp as wp
+
+        while True:
+            item = self.work.get()
+            if item is None:
+                return
+            time_code, k, event, centers = item
+            try:
+                if self.error is None:
+                    if event is not None:
+                        wp.synchronize_event(event)
+                    self.writer.write_frame(time_code, self.buffers[k].numpy(), centers)
+            except BaseException as err:  # noqa: BLE001 - handed to the simulating thread
+                self.error = err
+            finally:
+                self.free.put(k)
+
+    def finish(self):
+        """Waits until every submitted frame is written; re-raises a writer error."""
+        self.work.put(None)
+        self.thread.join()
+        if self.error is not None:
+            raise self.error
+
+
 def simulate_to_usd(
     sim,
     path,
@@ -360,28 +426,35 @@ def simulate_to_usd(
     """Simulates ``frames`` frames with ``sim`` and streams them to ``path``; returns the written path.
 
     The file holds the current state at time code ``sim.frame`` and each following frame; ``on_frame(sim)``,
-    if given, is called after each of them is written (e.g. to capture a preview). If the run
-    fails or is interrupted, the frames so far are kept as a valid file (at ``path`` if nothing was there,
-    else at :func:`partial_path`) whose path is attached to the exception as ``partial_output``.
+    if given, is called after each frame is simulated (e.g. to capture a preview). Frames are written on a
+    background thread (:class:`FrameExporter`). If the run fails or is interrupted, the frames so far are
+    kept as a valid file (at ``path`` if nothing was there, else at :func:`partial_path`) whose path is
+    attached to the exception as ``partial_output``.
     """
     from tqdm import tqdm
 
     check_output_path(path)
     writer = UsdWriter(path, sim.model, fps=sim.fps, spacing=spacing, chunk_frames=chunk_frames, total_frames=frames)
+    exporter = FrameExporter(writer, sim)
     try:
-        writer.write_frame(sim.frame, sim.positions(), _centers(sim))
+        exporter.submit(sim.frame, sim.state.particle_q, _centers(sim))
         if on_frame is not None:
             on_frame(sim)
         bar = tqdm(total=frames, unit="frame", disable=not progress, dynamic_ncols=True, leave=False)
         with bar:
             for _ in range(frames):
                 sim.step()
-                writer.write_frame(sim.frame, sim.positions(), _centers(sim))
+                exporter.submit(sim.frame, sim.state.particle_q, _centers(sim))
                 if on_frame is not None:
                     on_frame(sim)
                 bar.update()
+        exporter.finish()
     except BaseException as err:
         target = partial_path(path) if os.path.exists(path) else path
+        try:
+            exporter.finish()  # the frames already handed over are good: write them
+        except BaseException:  # noqa: BLE001 - the first error is the one to report
+            pass
         try:
             err.partial_output = writer.close(target)
         except Exception:

@@ -10,7 +10,7 @@ cloths and large batches of them. CUDA only: this module is never loaded on the 
 import warp as wp
 
 from .collide import Colliders
-from .fused import Adjacency, advance_particle, gather_spring_force
+from .fused import Adjacency, gather_substep
 
 wp.set_module_options({"enable_backward": False})
 
@@ -23,57 +23,6 @@ BLOCK_THREADS = 512
 
 @wp.func_native("__syncthreads();")
 def sync_block(): ...
-
-
-@wp.func
-def block_substep(
-    adjacency: Adjacency,
-    material_ke: wp.array[float],
-    material_kd: wp.array[float],
-    particle_inv_mass: wp.array[float],
-    particle_radius: wp.array[float],
-    gravity: wp.vec3,
-    drag: float,
-    colliders: Colliders,
-    tid: int,
-    local: int,
-    world: int,
-    particles_per_world: int,
-    materials_per_world: int,
-    q_in: wp.array[wp.vec3],
-    dq_in: wp.array[wp.vec3],
-    alpha: float,
-    frame_dt: float,
-    dt: float,
-    q_out: wp.array[wp.vec3],
-    dq_out: wp.array[wp.vec3],
-):
-    q = q_in[tid]
-    w = particle_inv_mass[tid]
-    if w == 0.0:
-        q_out[tid] = q
-        dq_out[tid] = wp.vec3(0.0)
-    else:
-        dq = dq_in[tid]
-        f = gather_spring_force(
-            adjacency,
-            material_ke,
-            material_kd,
-            q_in,
-            dq_in,
-            local,
-            world * particles_per_world,
-            world * materials_per_world,
-            q,
-            dq,
-            1.0 / dt,
-        )
-        q, dq = advance_particle(
-            q, dq, f, w, gravity, drag, particle_radius[tid], world, colliders, alpha, frame_dt, dt
-        )
-        q_out[tid] = q
-        dq_out[tid] = dq
-    return 0
 
 
 @wp.kernel(grid_stride=False)
@@ -112,13 +61,13 @@ def simulate_frame_block(
         for local in range(first, particles_per_world, block):
             tid = world * particles_per_world + local
             if k % 2 == 0:
-                block_substep(
+                gather_substep(
                     adjacency, material_ke, material_kd, particle_inv_mass, particle_radius, gravity, drag,
                     colliders, tid, local, world, particles_per_world, materials_per_world, q_a, dq_a, alpha,
                     frame_dt, dt, q_b, dq_b,
                 )  # fmt: skip
             else:
-                block_substep(
+                gather_substep(
                     adjacency, material_ke, material_kd, particle_inv_mass, particle_radius, gravity, drag,
                     colliders, tid, local, world, particles_per_world, materials_per_world, q_b, dq_b, alpha,
                     frame_dt, dt, q_a, dq_a,

@@ -82,7 +82,53 @@ def advance_particle(
     if drag > 0.0:  # exp is a measurable share of a CPU substep; skip it without drag
         decay = wp.exp(-drag * dt)
     dq_new = dq * decay + (f * w + gravity) * (dt * dt)
-    return resolve_collisions(colliders, q + dq_new, dq_new, r, world, alpha, frame_dt, dt)
+    q_new = q + dq_new
+    if colliders.spheres_per_world + colliders.planes_per_world > 0:
+        q_new, dq_new = resolve_collisions(colliders, q_new, dq_new, r, world, alpha, frame_dt, dt)
+    return q_new, dq_new
+
+
+@wp.func
+def gather_substep(
+    adjacency: Adjacency,
+    material_ke: wp.array[float],
+    material_kd: wp.array[float],
+    particle_inv_mass: wp.array[float],
+    particle_radius: wp.array[float],
+    gravity: wp.vec3,
+    drag: float,
+    colliders: Colliders,
+    tid: int,
+    local: int,
+    world: int,
+    particles_per_world: int,
+    materials_per_world: int,
+    q_in: wp.array[wp.vec3],
+    dq_in: wp.array[wp.vec3],
+    alpha: float,
+    frame_dt: float,
+    dt: float,
+    q_out: wp.array[wp.vec3],
+    dq_out: wp.array[wp.vec3],
+):
+    """One substep of particle ``tid`` (index ``local`` in ``world``): gather, integrate, collide."""
+    q = q_in[tid]
+    w = particle_inv_mass[tid]
+    if w == 0.0:
+        q_out[tid] = q
+        dq_out[tid] = wp.vec3(0.0)
+    else:
+        dq = dq_in[tid]
+        base = world * particles_per_world
+        f = gather_spring_force(
+            adjacency, material_ke, material_kd, q_in, dq_in, local, base, world * materials_per_world, q, dq, 1.0 / dt
+        )
+        q, dq = advance_particle(
+            q, dq, f, w, gravity, drag, particle_radius[tid], world, colliders, alpha, frame_dt, dt
+        )
+        q_out[tid] = q
+        dq_out[tid] = dq
+    return 0
 
 
 @wp.kernel(grid_stride=False)
@@ -110,44 +156,12 @@ def step_gather(
     dq_out: wp.array[wp.vec3],
 ):
     tid = wp.tid()
-    q = q_in[tid]
-    w = particle_inv_mass[tid]
-    if w == 0.0:
-        q_out[tid] = q
-        dq_out[tid] = wp.vec3(0.0)
-        return
     world = tid // particles_per_world
-    local = tid - world * particles_per_world
-    dq = dq_in[tid]
-    f = gather_spring_force(
-        adjacency,
-        material_ke,
-        material_kd,
-        q_in,
-        dq_in,
-        local,
-        world * particles_per_world,
-        world * materials_per_world,
-        q,
-        dq,
-        1.0 / dt,
-    )
-    q, dq = advance_particle(
-        q,
-        dq,
-        f,
-        w,
-        world_gravity[world],
-        world_drag[world],
-        particle_radius[tid],
-        world,
-        colliders,
-        alpha,
-        frame_dt,
-        dt,
-    )
-    q_out[tid] = q
-    dq_out[tid] = dq
+    gather_substep(
+        adjacency, material_ke, material_kd, particle_inv_mass, particle_radius, world_gravity[world],
+        world_drag[world], colliders, tid, tid - world * particles_per_world, world, particles_per_world,
+        materials_per_world, q_in, dq_in, alpha, frame_dt, dt, q_out, dq_out,
+    )  # fmt: skip
 
 
 @wp.func
