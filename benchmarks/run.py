@@ -329,7 +329,7 @@ def main(argv=None) -> int:
         if out:
             out.write(json.dumps(record) + "\n")
             out.flush()
-    if not args.cases or any(c.startswith("render") for c in args.cases.split(",")):
+    if not args.cases or "render" in args.cases.split(","):
         record = run_render_case(device, rounds=3 if args.quick else 5)
         print(
             f"{record['case']:<18}{'':>10}{record['frame_ms_median']:>10.3f}{'':>33}{record['jit_s']:>7.1f}", flush=True

@@ -81,6 +81,9 @@ class Model:
         self.spring_material = wp.array(self.spring_material_host, dtype=int, device=d)
         self.material_ke = wp.array(self.material_ke_host, dtype=float, device=d)
         self.material_kd = wp.array(self.material_kd_host, dtype=float, device=d)
+        # The same per spring, for the per-spring kernels (an indirection per spring costs ~15% on the CPU).
+        self.spring_ke = wp.array(self.material_ke_host[self.spring_material_host], dtype=float, device=d)
+        self.spring_kd = wp.array(self.material_kd_host[self.spring_material_host], dtype=float, device=d)
 
         self._adjacency = None
         self._world_mass: dict = {}
@@ -140,6 +143,8 @@ class Model:
         self.material_kd_host[:] = kd
         self.material_ke.assign(self.material_ke_host)
         self.material_kd.assign(self.material_kd_host)
+        self.spring_ke.assign(self.material_ke_host[self.spring_material_host])
+        self.spring_kd.assign(self.material_kd_host[self.spring_material_host])
 
     def upload_particles(self):
         """Copies the host inverse masses and radii (after a per-world change) to the device."""

@@ -64,28 +64,13 @@ def gather_spring_force(
 
 
 @wp.func
-def advance_particle(
-    q: wp.vec3,
-    dq: wp.vec3,
-    f: wp.vec3,
-    w: float,
-    gravity: wp.vec3,
-    drag: float,
-    r: float,
-    world: int,
-    colliders: Colliders,
-    alpha: float,
-    frame_dt: float,
-    dt: float,
-):
+def advance_particle(q: wp.vec3, dq: wp.vec3, f: wp.vec3, w: float, gravity: wp.vec3, drag: float, dt: float):
+    """Position Verlet of one free particle (the same update as ``integrate.py``)."""
     decay = 1.0
     if drag > 0.0:  # exp is a measurable share of a CPU substep; skip it without drag
         decay = wp.exp(-drag * dt)
     dq_new = dq * decay + (f * w + gravity) * (dt * dt)
-    q_new = q + dq_new
-    if colliders.spheres_per_world + colliders.planes_per_world > 0:
-        q_new, dq_new = resolve_collisions(colliders, q_new, dq_new, r, world, alpha, frame_dt, dt)
-    return q_new, dq_new
+    return q + dq_new, dq_new
 
 
 @wp.func
@@ -123,9 +108,10 @@ def gather_substep(
         f = gather_spring_force(
             adjacency, material_ke, material_kd, q_in, dq_in, local, base, world * materials_per_world, q, dq, 1.0 / dt
         )
-        q, dq = advance_particle(
-            q, dq, f, w, gravity, drag, particle_radius[tid], world, colliders, alpha, frame_dt, dt
-        )
+        q, dq = advance_particle(q, dq, f, w, gravity, drag, dt)
+        # Tested here, not inside: passing the collider struct to a function per particle is a copy.
+        if colliders.spheres_per_world + colliders.planes_per_world > 0:
+            q, dq = resolve_collisions(colliders, q, dq, particle_radius[tid], world, alpha, frame_dt, dt)
         q_out[tid] = q
         dq_out[tid] = dq
     return 0
@@ -168,9 +154,8 @@ def step_gather(
 def serial_substep(
     spring_indices: wp.array[wp.vec2i],
     spring_rest_length: wp.array[float],
-    spring_material: wp.array[int],
-    material_ke: wp.array[float],
-    material_kd: wp.array[float],
+    spring_ke: wp.array[float],
+    spring_kd: wp.array[float],
     particle_inv_mass: wp.array[float],
     particle_radius: wp.array[float],
     particle_world: wp.array[int],
@@ -193,13 +178,14 @@ def serial_substep(
         j = ij[1]
         xij = q_in[i] - q_in[j]
         length = wp.length(xij)
-        if length >= MIN_SPRING_LENGTH:
-            d = xij / length
-            mat = spring_material[s]
-            vij = (dq_in[i] - dq_in[j]) * inv_dt
-            fs = (material_ke[mat] * (length - spring_rest_length[s]) + material_kd[mat] * wp.dot(vij, d)) * d
-            f[i] = f[i] - fs
-            f[j] = f[j] + fs
+        # Branch-free guard: a zero-length spring has xij = 0, so d = 0 and it adds no force (no NaN).
+        d = xij * (1.0 / wp.max(length, MIN_SPRING_LENGTH))
+        vij = (dq_in[i] - dq_in[j]) * inv_dt
+        fs = (spring_ke[s] * (length - spring_rest_length[s]) + spring_kd[s] * wp.dot(vij, d)) * d
+        # On the CPU device an "atomic" add is a plain in-place add: cheaper than load, add, store.
+        wp.atomic_sub(f, i, fs)
+        wp.atomic_add(f, j, fs)
+    collide = colliders.spheres_per_world + colliders.planes_per_world > 0
     for i in range(q_in.shape[0]):
         w = particle_inv_mass[i]
         if w == 0.0:
@@ -207,20 +193,9 @@ def serial_substep(
             dq_out[i] = wp.vec3(0.0)
         else:
             world = particle_world[i]
-            q, dq = advance_particle(
-                q_in[i],
-                dq_in[i],
-                f[i],
-                w,
-                world_gravity[world],
-                world_drag[world],
-                particle_radius[i],
-                world,
-                colliders,
-                alpha,
-                frame_dt,
-                dt,
-            )
+            q, dq = advance_particle(q_in[i], dq_in[i], f[i], w, world_gravity[world], world_drag[world], dt)
+            if collide:
+                q, dq = resolve_collisions(colliders, q, dq, particle_radius[i], world, alpha, frame_dt, dt)
             q_out[i] = q
             dq_out[i] = dq
         f[i] = wp.vec3(0.0)
@@ -232,9 +207,8 @@ def simulate_frame_serial(
     # Model:
     spring_indices: wp.array[wp.vec2i],
     spring_rest_length: wp.array[float],
-    spring_material: wp.array[int],
-    material_ke: wp.array[float],
-    material_kd: wp.array[float],
+    spring_ke: wp.array[float],
+    spring_kd: wp.array[float],
     particle_inv_mass: wp.array[float],
     particle_radius: wp.array[float],
     particle_world: wp.array[int],
@@ -257,13 +231,13 @@ def simulate_frame_serial(
         alpha = float(k + 1) / float(substeps)
         if k % 2 == 0:
             serial_substep(
-                spring_indices, spring_rest_length, spring_material, material_ke, material_kd, particle_inv_mass,
+                spring_indices, spring_rest_length, spring_ke, spring_kd, particle_inv_mass,
                 particle_radius, particle_world, world_gravity, world_drag, colliders, q_a, dq_a, f, alpha,
                 frame_dt, dt, q_b, dq_b,
             )  # fmt: skip
         else:
             serial_substep(
-                spring_indices, spring_rest_length, spring_material, material_ke, material_kd, particle_inv_mass,
+                spring_indices, spring_rest_length, spring_ke, spring_kd, particle_inv_mass,
                 particle_radius, particle_world, world_gravity, world_drag, colliders, q_b, dq_b, f, alpha,
                 frame_dt, dt, q_a, dq_a,
             )  # fmt: skip

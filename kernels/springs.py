@@ -19,9 +19,8 @@ def eval_springs(
     # Model:
     spring_indices: wp.array[wp.vec2i],
     spring_rest_length: wp.array[float],
-    spring_material: wp.array[int],
-    material_ke: wp.array[float],
-    material_kd: wp.array[float],
+    spring_ke: wp.array[float],
+    spring_kd: wp.array[float],
     # State in:
     particle_q: wp.array[wp.vec3],
     particle_dq: wp.array[wp.vec3],
@@ -36,13 +35,10 @@ def eval_springs(
 
     xij = particle_q[i] - particle_q[j]
     length = wp.length(xij)
-    if length < MIN_SPRING_LENGTH:
-        return
-    d = xij / length
+    # Branch-free guard: a zero-length spring has xij = 0, so d = 0 and it adds no force (no NaN).
+    d = xij * (1.0 / wp.max(length, MIN_SPRING_LENGTH))
     vij = (particle_dq[i] - particle_dq[j]) * inv_dt
-
-    mat = spring_material[tid]
-    fs = (material_ke[mat] * (length - spring_rest_length[tid]) + material_kd[mat] * wp.dot(vij, d)) * d
+    fs = (spring_ke[tid] * (length - spring_rest_length[tid]) + spring_kd[tid] * wp.dot(vij, d)) * d
 
     wp.atomic_sub(particle_f, i, fs)
     wp.atomic_add(particle_f, j, fs)
@@ -58,9 +54,8 @@ def launch_eval_springs(model, state, dt: float):
         inputs=[
             model.spring_indices,
             model.spring_rest_length,
-            model.spring_material,
-            model.material_ke,
-            model.material_kd,
+            model.spring_ke,
+            model.spring_kd,
             state.particle_q,
             state.particle_dq,
             1.0 / dt,
