@@ -258,7 +258,8 @@ class Simulator:
                 simulate_frame_serial,
                 dim=1,
                 inputs=[
-                    m.spring_indices, m.spring_rest_length, m.spring_ke, m.spring_kd, m.particle_inv_mass, m.particle_radius, m.particle_world, c.world_gravity, c.world_drag,
+                    m.spring_indices, m.spring_rest_length, m.spring_ke, m.spring_kd, m.particle_inv_mass,
+                    m.particle_radius, m.particle_world, c.world_gravity, c.world_drag,
                     c.colliders, n, self.frame_dt, a.particle_q, a.particle_dq, b.particle_q, b.particle_dq,
                     a.particle_f,
                 ],
