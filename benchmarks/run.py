@@ -74,6 +74,13 @@ def _our_simulator(device, dim, batch, collisions, method):
     return cw.Simulator(model, fps=reference.FPS, substeps=reference.SUBSTEPS, gravity=reference.GRAVITY, method=method)
 
 
+def _layout(sim) -> str:
+    """How the springs are read: implicit grid, compressed rows (gather, block) or a spring list."""
+    if sim.method not in ("gather", "block"):
+        return "springs"
+    return "grid" if sim.model.adjacency_is_grid else "rows"
+
+
 def _model_bytes(sim) -> int:
     """Device bytes of the model, both states, the control and the adjacency."""
     import warp as wp
@@ -105,30 +112,41 @@ class _Ours:
         self.jit_s = time.perf_counter() - t0
         n = self.sim.model.particle_count
         self.host = wp.empty(n, dtype=wp.vec3, device="cpu", pinned=self.sim.device.is_cuda)
-        self.writer = None
+        self.exporter = None
         if export:
-            from cloth_warp.usd import UsdWriter
+            # The product's export path (what simulate_to_usd does): an asynchronous copy into pinned memory
+            # and USD writing on a background thread, value clips of 64 frames, .usdc.
+            from cloth_warp.usd import FrameExporter, UsdWriter
 
             self.tmp = tempfile.mkdtemp()
             self.writer = UsdWriter(
                 os.path.join(self.tmp, "bench.usdc"), self.sim.model, fps=reference.FPS, chunk_frames=64
             )
+            self.exporter = FrameExporter(self.writer, self.sim)
             self.time_code = 0
 
     def frame(self):
         import warp as wp
 
         self.sim.step()
-        wp.copy(self.host, self.sim.state.particle_q)
-        wp.synchronize_device(self.sim.device)
-        if self.writer is not None:
-            self.writer.write_frame(self.time_code, self.host.numpy())
+        if self.exporter is not None:
+            # Returns once the copy is queued; at most three frames in flight, so over many frames this
+            # times the slower of simulating and writing.
+            self.exporter.submit(self.time_code, self.sim.state.particle_q)
             self.time_code += 1
+        else:
+            wp.copy(self.host, self.sim.state.particle_q)
+            wp.synchronize_device(self.sim.device)
+
+    def sync(self):
+        if self.exporter is not None:
+            self.exporter.wait()  # a timing ends when its last frame is written
 
     def close(self):
-        if self.writer is not None:
+        if self.exporter is not None:
             import shutil
 
+            self.exporter.finish()
             self.writer.close()
             shutil.rmtree(self.tmp, ignore_errors=True)
 
@@ -144,11 +162,15 @@ class _Reference:
     def frame(self):
         self.integrator.simulate(1.0 / reference.FPS, reference.SUBSTEPS)
 
+    def sync(self):
+        pass  # simulate() returns the positions as a host array: nothing is in flight
+
 
 def _time(runner, frames: int) -> float:
     t0 = time.perf_counter()
     for _ in range(frames):
         runner.frame()
+    runner.sync()
     return (time.perf_counter() - t0) / frames
 
 
@@ -185,6 +207,7 @@ def run_case(case, device, factories, rounds, target_s, method="auto"):
         "gpu": dev.name if dev.is_cuda else None,
         "date": datetime.date.today().isoformat(),
         "method": sim.method,
+        "layout": _layout(sim),
         "grid": dim,
         "batch": batch,
         "collisions": collisions,
@@ -274,6 +297,54 @@ def run_render_case(device, dim=128, size=512, rounds=5):
     }
 
 
+# The issue's targets (asserted here, never in tests): (case names, minimum speedup over Warp's reference,
+# minimum particle-substeps/s) per device kind. The throughput floor is an H100's: on another GPU it is
+# reported, not applied.
+TARGETS = {
+    "cuda": [
+        (("single-32", "single-64", "single-128"), 10.0, None),
+        (("single-512", "single-1024", "batch-4096x32", "batch-256x128"), 3.0, 3e10),
+    ],
+    "cpu": [(("single-32",), 2.0, None), (("single-64", "single-128"), 1.25, None)],
+}
+EXPORT_MAX_SLOWDOWN = 1.20  # export on at 256^2: at most 20% slower per frame than export off
+RENDER_MAX_MS = {"cuda": 20.0, "cpu": 2000.0}  # a 512 x 512 frame of a 128^2 cloth
+
+
+def check_targets(records: list[dict], device_kind: str) -> list[str]:
+    """Adds ``target`` and ``target_met`` to the records that have one; returns a line per target."""
+    lines = []
+    by_case = {r["case"]: r for r in records if "error" not in r}
+    for names, min_speedup, min_rate in TARGETS.get(device_kind, []):
+        for name in names:
+            r = by_case.get(name)
+            if r is None or "speedup" not in r:
+                continue
+            met = r["speedup"] >= min_speedup
+            text = f"speedup >= {min_speedup:g}x"
+            if min_rate is not None and "H100" in (r.get("gpu") or ""):
+                met = met and r["particle_substeps_per_s"] >= min_rate
+                text += f" and >= {min_rate:.0e} particle-substeps/s"
+            r.update(target=text, target_met=met)
+            lines.append(
+                f"{name}: {text}: {'met' if met else 'MISSED'} ({r['speedup']:.2f}x, "
+                f"{r['particle_substeps_per_s']:.3g}/s)"
+            )
+    off, on = by_case.get("export-off-256"), by_case.get("export-256")
+    if off and on:
+        ratio = on["frame_ms_median"] / off["frame_ms_median"]
+        met = ratio <= EXPORT_MAX_SLOWDOWN
+        on.update(export_slowdown=ratio, target=f"<= {EXPORT_MAX_SLOWDOWN:.2f}x export off", target_met=met)
+        lines.append(f"export-256: {on['target']}: {'met' if met else 'MISSED'} ({ratio:.2f}x)")
+    for r in records:
+        if r.get("case", "").startswith("render-") and "error" not in r:
+            limit = RENDER_MAX_MS[device_kind]
+            met = r["frame_ms_median"] < limit
+            r.update(target=f"< {limit:g} ms a frame", target_met=met)
+            lines.append(f"{r['case']}: {r['target']}: {'met' if met else 'MISSED'} ({r['frame_ms_median']:.1f} ms)")
+    return lines
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.run", description=__doc__.splitlines()[0])
     parser.add_argument("--device", default="cpu", help='"cpu" or "cuda" (cuda:0)')
@@ -301,22 +372,25 @@ def main(argv=None) -> int:
         cases = [c for c in cases if c[0] in wanted]
     rounds = args.rounds or (3 if args.quick else 5)
     target = 0.15 if args.quick else 0.3
-    out = open(args.json, "w") if args.json else None
     header = (
         f"{'case':<18}{'particles':>10}{'ms/frame':>10}{'ref ms':>10}{'speedup':>9}{'p-substeps/s':>14}{'jit s':>7}"
     )
     print(header)
-    failed = 0
+    records = []
+    if not args.cases or "render" in args.cases.split(","):  # first: it is quick, the big cases are not
+        record = run_render_case(device, rounds=3 if args.quick else 5)
+        print(
+            f"{record['case']:<18}{'':>10}{record['frame_ms_median']:>10.3f}{'':>33}{record['jit_s']:>7.1f}", flush=True
+        )
+        records.append(record)
+        _write(args.json, records)
     for case in cases:
         try:
             record = run_case(case, device, factories, rounds, target, args.method)
         except Exception as err:  # noqa: BLE001 - one failing case must not lose the others' results
-            failed += 1
             print(f"{case[0]:<18} FAILED: {type(err).__name__}: {err}", flush=True)
-            if out:
-                out.write(
-                    json.dumps({"case": case[0], "device": device, "error": f"{type(err).__name__}: {err}"}) + "\n"
-                )
+            records.append({"case": case[0], "device": device, "error": f"{type(err).__name__}: {err}"})
+            _write(args.json, records)
             continue
         ref = record.get("ref_frame_ms_median")
         ref_text = f"{ref:.3f}" if ref else "-"
@@ -326,19 +400,26 @@ def main(argv=None) -> int:
             f"{ref_text:>10}{speedup_text:>9}{record['particle_substeps_per_s']:>14.3g}{record['jit_s']:>7.1f}",
             flush=True,
         )
-        if out:
-            out.write(json.dumps(record) + "\n")
-            out.flush()
-    if not args.cases or "render" in args.cases.split(","):
-        record = run_render_case(device, rounds=3 if args.quick else 5)
-        print(
-            f"{record['case']:<18}{'':>10}{record['frame_ms_median']:>10.3f}{'':>33}{record['jit_s']:>7.1f}", flush=True
-        )
-        if out:
-            out.write(json.dumps(record) + "\n")
-    if out:
-        out.close()
-    return 1 if failed else 0
+        records.append(record)
+        _write(args.json, records)  # after every case: a run cut short keeps what it measured
+    lines = check_targets(records, "cuda" if is_cuda else "cpu")
+    if lines:
+        print("targets:")
+        for line in lines:
+            print("  " + line)
+    _write(args.json, records)
+    return 1 if any("error" in r for r in records) else 0
+
+
+def _write(path, records):
+    """Writes the records as JSON lines, atomically (a temporary file renamed over the target)."""
+    if not path:
+        return
+    tmp = path + ".tmp"
+    with open(tmp, "w") as f:
+        for r in records:
+            f.write(json.dumps(r) + "\n")
+    os.replace(tmp, path)
 
 
 if __name__ == "__main__":

@@ -95,29 +95,83 @@ class Model:
     def set_world_mass(self, world: int, cloth: str, mass: float):
         self._world_mass[(world, cloth)] = float(mass)
 
+    adjacency_layout = "auto"
+    """``"auto"``: a world that is one grid cloth uses the implicit grid layout (no per-spring lists),
+    anything else compressed rows; ``"rows"`` forces compressed rows. Set before the first step."""
+
     @property
     def adjacency(self):
         """Per-particle spring lists of world 0 (built on first use), for the gather kernels."""
         if self._adjacency is None:
-            from .kernels.fused import Adjacency
+            from .kernels.fused import Adjacency, vec6
 
-            n, s = self.particles_per_world, self.springs_per_world
-            pairs = self.spring_indices_host[:s].astype(np.int64)
-            rest = self.rest_length_host
-            material = self.spring_material_host[:s]
-            # Each spring appears in the rows of both its particles.
-            owner = np.concatenate([pairs[:, 0], pairs[:, 1]])
-            other = np.concatenate([pairs[:, 1], pairs[:, 0]])
-            order = np.argsort(owner, kind="stable")
-            counts = np.bincount(owner, minlength=n)
+            grid = self._grid_layout() if self.adjacency_layout == "auto" else None
             adj = Adjacency()
             d = self.device
-            adj.offsets = wp.array(np.concatenate([[0], np.cumsum(counts)]).astype(np.int32), dtype=int, device=d)
-            adj.neighbor = wp.array(other[order].astype(np.int32), dtype=int, device=d)
-            adj.rest = wp.array(np.tile(rest, 2)[order].astype(np.float32), dtype=float, device=d)
-            adj.material = wp.array(np.tile(material, 2)[order].astype(np.int32), dtype=int, device=d)
+            if grid is not None:
+                resolution, rest, material = grid
+                adj.offsets = wp.zeros(1, dtype=int, device=d)
+                adj.neighbor = wp.zeros(1, dtype=int, device=d)
+                adj.rest = wp.zeros(1, dtype=float, device=d)
+                adj.material = wp.zeros(1, dtype=int, device=d)
+                adj.grid_nx, adj.grid_ny = int(resolution[0]), int(resolution[1])
+                adj.grid_rest = vec6(*rest)
+                adj.grid_material = wp.vec3i(*material)
+            else:
+                n, s = self.particles_per_world, self.springs_per_world
+                pairs = self.spring_indices_host[:s].astype(np.int64)
+                rest = self.rest_length_host
+                material = self.spring_material_host[:s]
+                # Each spring appears in the rows of both its particles.
+                owner = np.concatenate([pairs[:, 0], pairs[:, 1]])
+                other = np.concatenate([pairs[:, 1], pairs[:, 0]])
+                order = np.argsort(owner, kind="stable")
+                counts = np.bincount(owner, minlength=n)
+                adj.offsets = wp.array(np.concatenate([[0], np.cumsum(counts)]).astype(np.int32), dtype=int, device=d)
+                adj.neighbor = wp.array(other[order].astype(np.int32), dtype=int, device=d)
+                adj.rest = wp.array(np.tile(rest, 2)[order].astype(np.float32), dtype=float, device=d)
+                adj.material = wp.array(np.tile(material, 2)[order].astype(np.int32), dtype=int, device=d)
+                adj.grid_nx = 0
+                adj.grid_ny = 0
             self._adjacency = adj
         return self._adjacency
+
+    @property
+    def adjacency_is_grid(self) -> bool:
+        return self.adjacency.grid_nx > 0
+
+    def _grid_layout(self):
+        """(resolution, six rest lengths, three materials) when world 0 is exactly one grid cloth whose
+        springs are those of ``grid_springs`` with one rest length and material per direction; else None."""
+        from .builder import grid_springs
+
+        if len(self.cloths) != 1 or self.cloths[0].resolution is None:
+            return None
+        n0, n1 = self.cloths[0].resolution
+        if n0 * n1 != self.particles_per_world:
+            return None
+        pairs, _ = grid_springs((n0, n1))
+        s = self.springs_per_world
+        if len(pairs) != s or not np.array_equal(pairs, self.spring_indices_host[:s]):
+            return None
+        # The direction classes, in the order grid_springs builds them.
+        sizes = [n1 * (n0 - 1), (n1 - 1) * n0, (n1 - 1) * (n0 - 1), (n1 - 1) * (n0 - 1), n1 * (n0 - 2), (n1 - 2) * n0]
+        bounds = np.concatenate([[0], np.cumsum(np.maximum(sizes, 0))])
+        rest, material = [], []
+        for a, b in zip(bounds[:-1], bounds[1:], strict=True):
+            r = self.rest_length_host[a:b]
+            m = self.spring_material_host[a:b]
+            if b > a and (np.any(r != r[0]) or np.any(m != m[0])):
+                return None
+            rest.append(float(r[0]) if b > a else 0.0)
+            material.append(int(m[0]) if b > a else 0)
+        kinds = []
+        for classes in ((0, 1), (2, 3), (4, 5)):  # stretch, shear, bend
+            used = {material[c] for c in classes if sizes[c] > 0}
+            if len(used) > 1:
+                return None
+            kinds.append(used.pop() if used else 0)
+        return (n0, n1), rest, kinds
 
     # ------------------------------------------------------------------------------------------------
 

@@ -405,6 +405,14 @@ class FrameExporter:
             finally:
                 self.free.put(k)
 
+    def wait(self):
+        """Waits until every submitted frame is written, keeping the thread; re-raises a writer error."""
+        taken = [self.free.get() for _ in self.buffers]
+        for k in taken:
+            self.free.put(k)
+        if self.error is not None:
+            raise self.error
+
     def finish(self):
         """Waits until every submitted frame is written; re-raises a writer error."""
         self.work.put(None)

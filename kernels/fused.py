@@ -22,9 +22,18 @@ from .springs import MIN_SPRING_LENGTH
 wp.set_module_options({"enable_backward": False})
 
 
+vec6 = wp.types.vector(length=6, dtype=float)
+
+
 @wp.struct
 class Adjacency:
-    """Springs seen from each particle of world 0 (compressed rows)."""
+    """Springs seen from each particle of world 0: compressed rows, or implicit for a regular grid.
+
+    A world that is one grid cloth (``grid_nx > 0``) needs no lists at all: its springs are the grid's
+    fixed neighbour offsets with one rest length per direction, so a substep reads only the particles'
+    own state (~56 bytes a particle instead of ~200 with the lists of a 12-spring particle). The rows are
+    then left empty. Both layouts visit a particle's springs in the same order, so they give the same bits.
+    """
 
     offsets: wp.array[int]
     """Row starts, shape (particles_per_world + 1,)."""
@@ -34,6 +43,87 @@ class Adjacency:
     """Rest length [m]."""
     material: wp.array[int]
     """Material index local to the world."""
+    grid_nx: int
+    """Grid particles along a row (0: use the rows above); particle (i, j) is ``j * grid_nx + i``."""
+    grid_ny: int
+    """Grid rows."""
+    grid_rest: vec6
+    """Rest lengths [m]: stretch along i, stretch along j, shear (i+1, j+1), shear (i-1, j+1), bend along
+    i, bend along j."""
+    grid_material: wp.vec3i
+    """Material index local to the world of the stretch, shear and bend springs."""
+
+
+@wp.func
+def spring_term(f: wp.vec3, q: wp.vec3, dq: wp.vec3, qj: wp.vec3, dqj: wp.vec3, rest: float, ke: float, kd: float,
+                inv_dt: float):  # fmt: skip
+    """``f`` plus the force of one spring (kernels/springs.py) on the particle at ``q``."""
+    xij = q - qj
+    length = wp.length(xij)
+    if length >= MIN_SPRING_LENGTH:
+        d = xij / length
+        vij = (dq - dqj) * inv_dt
+        f = f - (ke * (length - rest) + kd * wp.dot(vij, d)) * d
+    return f
+
+
+@wp.func
+def grid_spring_force(
+    adjacency: Adjacency,
+    material_ke: wp.array[float],
+    material_kd: wp.array[float],
+    q_in: wp.array[wp.vec3],
+    dq_in: wp.array[wp.vec3],
+    local: int,
+    base: int,
+    material_base: int,
+    q: wp.vec3,
+    dq: wp.vec3,
+    inv_dt: float,
+):
+    """The springs of grid particle ``local``, in the order of the rows ``ModelBuilder`` would build: first
+    those where it is the spring's first particle, then the second, each by kind (see ``grid_springs``)."""
+    nx = adjacency.grid_nx
+    ny = adjacency.grid_ny
+    i = local % nx
+    j = local // nx
+    p = base + local
+    r = adjacency.grid_rest
+    m = adjacency.grid_material
+    ke_s = material_ke[material_base + m[0]]
+    kd_s = material_kd[material_base + m[0]]
+    ke_h = material_ke[material_base + m[1]]
+    kd_h = material_kd[material_base + m[1]]
+    ke_b = material_ke[material_base + m[2]]
+    kd_b = material_kd[material_base + m[2]]
+    f = wp.vec3(0.0)
+    # As first particle: (i+1, j), (i, j+1), (i+1, j+1), (i-1, j+1), (i+2, j), (i, j+2).
+    if i + 1 < nx:
+        f = spring_term(f, q, dq, q_in[p + 1], dq_in[p + 1], r[0], ke_s, kd_s, inv_dt)
+    if j + 1 < ny:
+        f = spring_term(f, q, dq, q_in[p + nx], dq_in[p + nx], r[1], ke_s, kd_s, inv_dt)
+        if i + 1 < nx:
+            f = spring_term(f, q, dq, q_in[p + nx + 1], dq_in[p + nx + 1], r[2], ke_h, kd_h, inv_dt)
+        if i > 0:
+            f = spring_term(f, q, dq, q_in[p + nx - 1], dq_in[p + nx - 1], r[3], ke_h, kd_h, inv_dt)
+    if i + 2 < nx:
+        f = spring_term(f, q, dq, q_in[p + 2], dq_in[p + 2], r[4], ke_b, kd_b, inv_dt)
+    if j + 2 < ny:
+        f = spring_term(f, q, dq, q_in[p + 2 * nx], dq_in[p + 2 * nx], r[5], ke_b, kd_b, inv_dt)
+    # As second particle: (i-1, j), (i, j-1), (i-1, j-1), (i+1, j-1), (i-2, j), (i, j-2).
+    if i > 0:
+        f = spring_term(f, q, dq, q_in[p - 1], dq_in[p - 1], r[0], ke_s, kd_s, inv_dt)
+    if j > 0:
+        f = spring_term(f, q, dq, q_in[p - nx], dq_in[p - nx], r[1], ke_s, kd_s, inv_dt)
+        if i > 0:
+            f = spring_term(f, q, dq, q_in[p - nx - 1], dq_in[p - nx - 1], r[2], ke_h, kd_h, inv_dt)
+        if i + 1 < nx:
+            f = spring_term(f, q, dq, q_in[p - nx + 1], dq_in[p - nx + 1], r[3], ke_h, kd_h, inv_dt)
+    if i >= 2:
+        f = spring_term(f, q, dq, q_in[p - 2], dq_in[p - 2], r[4], ke_b, kd_b, inv_dt)
+    if j >= 2:
+        f = spring_term(f, q, dq, q_in[p - 2 * nx], dq_in[p - 2 * nx], r[5], ke_b, kd_b, inv_dt)
+    return f
 
 
 @wp.func
@@ -51,15 +141,15 @@ def gather_spring_force(
     inv_dt: float,
 ):
     f = wp.vec3(0.0)
-    for k in range(adjacency.offsets[local], adjacency.offsets[local + 1]):
-        j = base + adjacency.neighbor[k]
-        xij = q - q_in[j]
-        length = wp.length(xij)
-        if length >= MIN_SPRING_LENGTH:
-            d = xij / length
+    if adjacency.grid_nx > 0:
+        f = grid_spring_force(
+            adjacency, material_ke, material_kd, q_in, dq_in, local, base, material_base, q, dq, inv_dt
+        )
+    else:
+        for k in range(adjacency.offsets[local], adjacency.offsets[local + 1]):
+            j = base + adjacency.neighbor[k]
             mat = material_base + adjacency.material[k]
-            vij = (dq - dq_in[j]) * inv_dt
-            f = f - (material_ke[mat] * (length - adjacency.rest[k]) + material_kd[mat] * wp.dot(vij, d)) * d
+            f = spring_term(f, q, dq, q_in[j], dq_in[j], adjacency.rest[k], material_ke[mat], material_kd[mat], inv_dt)
     return f
 
 

@@ -64,3 +64,32 @@ def test_method_choice_is_checked():
     with pytest.raises(SceneError, match="method: must be one of"):
         Simulator(model, method="fast")
     assert Simulator(model).method == "serial"
+
+
+@pytest.mark.parametrize("resolution", [(9, 7), (2, 5)])
+def test_grid_layout_matches_rows(device, resolution):
+    """The implicit grid layout visits each particle's springs in the order of the compressed rows, so a
+    gather run with either gives the same positions (to the last bit where the compiler keeps the order;
+    1e-6 m allows for fused multiply-adds differing between the two code paths)."""
+
+    def run(layout):
+        # Three spring kinds of different stiffness, unequal spacing along i and j: six rest lengths.
+        cloth = grid_cloth(resolution=resolution, size=(0.8, 0.6), pin="top-corners", center=(0.0, 0.8, 0.0))
+        model = model_of([cloth], device, spheres=[Sphere(center=(0.0, 0.4, 0.0), radius=0.3)], worlds=2)
+        model.adjacency_layout = layout
+        sim = Simulator(model, fps=60.0, method="gather")
+        sim.step(12)
+        return model.adjacency_is_grid, sim.positions()
+
+    grid, q_grid = run("auto")
+    rows, q_rows = run("rows")
+    assert grid and not rows
+    np.testing.assert_allclose(q_grid, q_rows, rtol=0, atol=1e-6)
+    assert np.abs(q_rows[0] - q_rows[0, 0]).max() > 0.1  # it moved and deformed
+
+
+def test_grid_layout_needs_one_uniform_grid(device):
+    cloth = grid_cloth(6)
+    assert model_of([cloth], device).adjacency_is_grid
+    two = model_of([grid_cloth(4, name="a"), grid_cloth(4, name="b", center=(0, 2, 0))], device)
+    assert not two.adjacency_is_grid  # two cloths a world: rows
