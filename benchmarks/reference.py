@@ -44,11 +44,10 @@ def reference_cloth_class():
     return namespace["Cloth"]
 
 
-def make_reference_cloth(dim: int, copies: int = 1):
-    """The reference cloth of ``dim`` x ``dim`` particles; ``copies`` > 1 concatenates disjoint copies
-    (the reference has no batches: this is how its kernels would run a batch, in the same launches)."""
+def reference_cloth(dim: int):
+    """The reference's own ``Cloth`` of ``dim`` x ``dim`` particles (its Python loops take ~36 s at 1024^2)."""
     Cloth = reference_cloth_class()
-    c = Cloth(
+    return Cloth(
         lower=(0.0, 0.0, 0.0),
         dx=dim,
         dy=dim,
@@ -59,6 +58,47 @@ def make_reference_cloth(dim: int, copies: int = 1):
         mass=PARTICLE_MASS,
         fix_corners=True,
     )
+
+
+def reference_cloth_fast(dim: int):
+    """The same arrays as :func:`reference_cloth`, in the same order, built with numpy in well under a
+    second at 1024^2 (``tests/test_benchmarks.py`` checks that every array is equal)."""
+    n = dim * dim
+    y, x = np.divmod(np.arange(n), dim)
+    positions64 = SPACING * np.stack([x, np.zeros(n), y], 1).astype(np.float64)
+    inv_masses = np.full(n, 1.0 / PARTICLE_MASS)
+    inv_masses[[0, dim - 1]] = 0.0
+    # Its "horizontal" loop (row-major), per particle in this order: stretch (x-1), bend (x-2), shear to
+    # (x+1, y-1), shear to (x-1, y-1); then its "vertical" loop (column-major): stretch (y-1), bend (y-2).
+    i = np.arange(n)
+    h_other = np.stack([i - 1, i - 2, i - dim + 1, i - dim - 1], 1)
+    h_valid = np.stack([x > 0, x > 1, (y > 0) & (x < dim - 1), (y > 0) & (x > 0)], 1)
+    h_pairs = np.stack([np.repeat(i, 4)[h_valid.ravel()], h_other.ravel()[h_valid.ravel()]], 1)
+    col = i.reshape(dim, dim).T.ravel()  # particles column by column
+    cy = col // dim
+    v_other = np.stack([col - dim, col - 2 * dim], 1)
+    v_valid = np.stack([cy > 0, cy > 1], 1)
+    v_pairs = np.stack([np.repeat(col, 2)[v_valid.ravel()], v_other.ravel()[v_valid.ravel()]], 1)
+    pairs = np.concatenate([h_pairs, v_pairs])
+    lengths = np.linalg.norm(positions64[pairs[:, 0]] - positions64[pairs[:, 1]], axis=1)
+    return SimpleNamespace(
+        positions=positions64.astype(np.float32),
+        velocities=np.zeros((n, 3), np.float32),
+        inv_masses=inv_masses.astype(np.float32),
+        spring_indices=pairs.ravel().astype(np.int32),
+        spring_lengths=lengths.astype(np.float32),
+        spring_stiffness=np.full(len(pairs), KE, np.float32),
+        spring_damping=np.full(len(pairs), KD, np.float32),
+        num_particles=n,
+        num_springs=len(pairs),
+        num_tris=2 * (dim - 1) ** 2,
+    )
+
+
+def make_reference_cloth(dim: int, copies: int = 1):
+    """The reference cloth of ``dim`` x ``dim`` particles; ``copies`` > 1 concatenates disjoint copies
+    (the reference has no batches: this is how its kernels would run a batch, in the same launches)."""
+    c = reference_cloth_fast(dim)
     if copies == 1:
         return c
     n = c.num_particles

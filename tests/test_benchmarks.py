@@ -1,0 +1,62 @@
+"""The benchmark command works in its CI-sized form, and its fast reference cloth is Warp's own."""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+
+from benchmarks import reference  # noqa: E402
+
+REQUIRED = ("case", "device", "gpu", "grid", "batch", "particles", "springs", "substeps", "frame_ms_median",
+            "particle_substeps_per_s")  # fmt: skip
+
+
+@pytest.mark.parametrize("dim", [2, 3, 7])
+def test_fast_reference_cloth_is_the_reference(dim):
+    slow = reference.reference_cloth(dim)
+    fast = reference.reference_cloth_fast(dim)
+    for name in ("positions", "velocities", "inv_masses", "spring_indices", "spring_lengths", "spring_stiffness",
+                 "spring_damping"):  # fmt: skip
+        a, b = getattr(slow, name), getattr(fast, name)
+        assert a.dtype == b.dtype and a.shape == b.shape, name
+        assert np.array_equal(a, b), name  # the same bits, in the same order
+    assert (slow.num_particles, slow.num_springs, slow.num_tris) == (fast.num_particles, fast.num_springs,
+                                                                     fast.num_tris)  # fmt: skip
+
+
+def test_quick_benchmark_runs(tmp_path):
+    out = tmp_path / "bench.jsonl"
+    proc = subprocess.run(
+        [sys.executable, "-m", "benchmarks.run", "--device", "cpu", "--quick", "--rounds", "1", "--json", str(out)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    records = [json.loads(line) for line in out.read_text().splitlines()]
+    cases = {r["case"]: r for r in records}
+    assert {"single-32", "single-64", "batch-8x32", "collide-32", "export-32", "render-128-512px"} <= set(cases)
+    for r in records:
+        assert "error" not in r, r
+        if r["case"].startswith("render-"):
+            assert r["frame_ms_median"] > 0.0 and r["image"] == [512, 512]
+            continue
+        for key in REQUIRED:
+            assert key in r, (r["case"], key)
+        assert r["device"] == "cpu" and r["gpu"] is None
+        assert r["particles"] == r["grid"] ** 2 * r["batch"]
+        assert r["substeps"] == reference.SUBSTEPS
+        rate = r["particles"] * r["substeps"] / (r["frame_ms_median"] * 1e-3)
+        assert r["particle_substeps_per_s"] == pytest.approx(rate, rel=1e-9)
+    for name in ("single-32", "single-64", "batch-8x32"):  # the cases timed beside Warp's reference
+        r = cases[name]
+        assert r["speedup"] == pytest.approx(r["ref_frame_ms_median"] / r["frame_ms_median"], rel=1e-9)
+    assert "target_met" in cases["single-32"] and "target_met" in cases["single-64"]  # the CPU targets
+    assert "targets:" in proc.stdout
