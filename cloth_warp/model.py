@@ -86,6 +86,7 @@ class Model:
         self.spring_kd = wp.array(self.material_kd_host[self.spring_material_host], dtype=float, device=d)
 
         self._adjacency = None
+        self._no_adjacency = None
         self._world_mass: dict = {}
 
     def world_mass(self, world: int, cloth: str) -> float:
@@ -135,6 +136,25 @@ class Model:
                 adj.grid_ny = 0
             self._adjacency = adj
         return self._adjacency
+
+    @property
+    def grid_adjacency(self):
+        """The implicit grid layout where it applies, else an empty one (``grid_nx == 0``) that costs no
+        memory: for the serial CPU kernel, which reads the spring list unless the world is a grid."""
+        if self.adjacency_layout == "auto" and self._grid_layout() is not None:
+            return self.adjacency
+        if self._no_adjacency is None:
+            from .kernels.fused import Adjacency
+
+            adj = Adjacency()
+            adj.offsets = wp.zeros(1, dtype=int, device=self.device)
+            adj.neighbor = wp.zeros(1, dtype=int, device=self.device)
+            adj.rest = wp.zeros(1, dtype=float, device=self.device)
+            adj.material = wp.zeros(1, dtype=int, device=self.device)
+            adj.grid_nx = 0
+            adj.grid_ny = 0
+            self._no_adjacency = adj
+        return self._no_adjacency
 
     @property
     def adjacency_is_grid(self) -> bool:

@@ -98,6 +98,8 @@ class Simulator:
             raise SceneError("method", "'atomic' sums forces in thread order and is not deterministic; use another")
         if self.method in ("gather", "block"):
             _ = model.adjacency  # built now: it must not be first touched inside a graph capture
+        elif self.method == "serial":
+            _ = model.grid_adjacency
         self.control = model.control()
         self.states = [model.state(), model.state()]
         self.cur = 0
@@ -258,6 +260,7 @@ class Simulator:
                 simulate_frame_serial,
                 dim=1,
                 inputs=[
+                    m.grid_adjacency, m.material_ke, m.material_kd, m.particles_per_world, m.materials_per_world,
                     m.spring_indices, m.spring_rest_length, m.spring_ke, m.spring_kd, m.particle_inv_mass,
                     m.particle_radius, m.particle_world, c.world_gravity, c.world_drag,
                     c.colliders, n, self.frame_dt, a.particle_q, a.particle_dq, b.particle_q, b.particle_dq,

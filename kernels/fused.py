@@ -241,7 +241,75 @@ def step_gather(
 
 
 @wp.func
+def serial_term(f: wp.array[wp.vec3], q: wp.vec3, dq: wp.vec3, q_in: wp.array[wp.vec3], dq_in: wp.array[wp.vec3],
+                j: int, rest: float, ke: float, kd: float, inv_dt: float):  # fmt: skip
+    """The force of one spring on its first particle (at ``q``); adds the opposite to particle ``j``."""
+    xij = q - q_in[j]
+    length = wp.length(xij)
+    # Branch-free guard: a zero-length spring has xij = 0, so d = 0 and it adds no force (no NaN).
+    d = xij * (1.0 / wp.max(length, MIN_SPRING_LENGTH))
+    vij = (dq - dq_in[j]) * inv_dt
+    fs = (ke * (length - rest) + kd * wp.dot(vij, d)) * d
+    wp.atomic_add(f, j, fs)
+    return -fs
+
+
+@wp.func
+def serial_grid_forces(
+    adjacency: Adjacency,
+    material_ke: wp.array[float],
+    material_kd: wp.array[float],
+    particles_per_world: int,
+    materials_per_world: int,
+    q_in: wp.array[wp.vec3],
+    dq_in: wp.array[wp.vec3],
+    f: wp.array[wp.vec3],
+    inv_dt: float,
+):
+    """Every spring of grid worlds once, particle by particle: the six springs where the particle comes
+    first (see ``grid_spring_force``), its own state loaded once for all six and no spring lists read."""
+    nx = adjacency.grid_nx
+    ny = adjacency.grid_ny
+    r = adjacency.grid_rest
+    m = adjacency.grid_material
+    for world in range(q_in.shape[0] // particles_per_world):
+        mb = world * materials_per_world
+        ke_s = material_ke[mb + m[0]]
+        kd_s = material_kd[mb + m[0]]
+        ke_h = material_ke[mb + m[1]]
+        kd_h = material_kd[mb + m[1]]
+        ke_b = material_ke[mb + m[2]]
+        kd_b = material_kd[mb + m[2]]
+        p = world * particles_per_world
+        for j in range(ny):
+            for i in range(nx):
+                q = q_in[p]
+                dq = dq_in[p]
+                fp = wp.vec3(0.0)
+                if i + 1 < nx:
+                    fp += serial_term(f, q, dq, q_in, dq_in, p + 1, r[0], ke_s, kd_s, inv_dt)
+                if j + 1 < ny:
+                    fp += serial_term(f, q, dq, q_in, dq_in, p + nx, r[1], ke_s, kd_s, inv_dt)
+                    if i + 1 < nx:
+                        fp += serial_term(f, q, dq, q_in, dq_in, p + nx + 1, r[2], ke_h, kd_h, inv_dt)
+                    if i > 0:
+                        fp += serial_term(f, q, dq, q_in, dq_in, p + nx - 1, r[3], ke_h, kd_h, inv_dt)
+                if i + 2 < nx:
+                    fp += serial_term(f, q, dq, q_in, dq_in, p + 2, r[4], ke_b, kd_b, inv_dt)
+                if j + 2 < ny:
+                    fp += serial_term(f, q, dq, q_in, dq_in, p + 2 * nx, r[5], ke_b, kd_b, inv_dt)
+                wp.atomic_add(f, p, fp)
+                p += 1
+    return 0
+
+
+@wp.func
 def serial_substep(
+    adjacency: Adjacency,
+    material_ke: wp.array[float],
+    material_kd: wp.array[float],
+    particles_per_world: int,
+    materials_per_world: int,
     spring_indices: wp.array[wp.vec2i],
     spring_rest_length: wp.array[float],
     spring_ke: wp.array[float],
@@ -262,19 +330,20 @@ def serial_substep(
     dq_out: wp.array[wp.vec3],
 ):
     inv_dt = 1.0 / dt
-    for s in range(spring_indices.shape[0]):
-        ij = spring_indices[s]
-        i = ij[0]
-        j = ij[1]
-        xij = q_in[i] - q_in[j]
-        length = wp.length(xij)
-        # Branch-free guard: a zero-length spring has xij = 0, so d = 0 and it adds no force (no NaN).
-        d = xij * (1.0 / wp.max(length, MIN_SPRING_LENGTH))
-        vij = (dq_in[i] - dq_in[j]) * inv_dt
-        fs = (spring_ke[s] * (length - spring_rest_length[s]) + spring_kd[s] * wp.dot(vij, d)) * d
-        # On the CPU device an "atomic" add is a plain in-place add: cheaper than load, add, store.
-        wp.atomic_sub(f, i, fs)
-        wp.atomic_add(f, j, fs)
+    if adjacency.grid_nx > 0:
+        serial_grid_forces(
+            adjacency, material_ke, material_kd, particles_per_world, materials_per_world, q_in, dq_in, f, inv_dt
+        )
+    else:
+        for s in range(spring_indices.shape[0]):
+            ij = spring_indices[s]
+            i = ij[0]
+            # On the CPU device an "atomic" add is a plain in-place add: cheaper than load, add, store.
+            wp.atomic_add(
+                f, i,
+                serial_term(f, q_in[i], dq_in[i], q_in, dq_in, ij[1], spring_rest_length[s], spring_ke[s],
+                            spring_kd[s], inv_dt),
+            )  # fmt: skip
     collide = colliders.spheres_per_world + colliders.planes_per_world > 0
     for i in range(q_in.shape[0]):
         w = particle_inv_mass[i]
@@ -295,6 +364,11 @@ def serial_substep(
 @wp.kernel(grid_stride=False)
 def simulate_frame_serial(
     # Model:
+    adjacency: Adjacency,
+    material_ke: wp.array[float],
+    material_kd: wp.array[float],
+    particles_per_world: int,
+    materials_per_world: int,
     spring_indices: wp.array[wp.vec2i],
     spring_rest_length: wp.array[float],
     spring_ke: wp.array[float],
@@ -321,15 +395,15 @@ def simulate_frame_serial(
         alpha = float(k + 1) / float(substeps)
         if k % 2 == 0:
             serial_substep(
-                spring_indices, spring_rest_length, spring_ke, spring_kd, particle_inv_mass,
-                particle_radius, particle_world, world_gravity, world_drag, colliders, q_a, dq_a, f, alpha,
-                frame_dt, dt, q_b, dq_b,
+                adjacency, material_ke, material_kd, particles_per_world, materials_per_world, spring_indices,
+                spring_rest_length, spring_ke, spring_kd, particle_inv_mass, particle_radius, particle_world,
+                world_gravity, world_drag, colliders, q_a, dq_a, f, alpha, frame_dt, dt, q_b, dq_b,
             )  # fmt: skip
         else:
             serial_substep(
-                spring_indices, spring_rest_length, spring_ke, spring_kd, particle_inv_mass,
-                particle_radius, particle_world, world_gravity, world_drag, colliders, q_b, dq_b, f, alpha,
-                frame_dt, dt, q_a, dq_a,
+                adjacency, material_ke, material_kd, particles_per_world, materials_per_world, spring_indices,
+                spring_rest_length, spring_ke, spring_kd, particle_inv_mass, particle_radius, particle_world,
+                world_gravity, world_drag, colliders, q_b, dq_b, f, alpha, frame_dt, dt, q_a, dq_a,
             )  # fmt: skip
 
 

@@ -68,24 +68,29 @@ def test_method_choice_is_checked():
 
 @pytest.mark.parametrize("resolution", [(9, 7), (2, 5)])
 def test_grid_layout_matches_rows(device, resolution):
-    """The implicit grid layout visits each particle's springs in the order of the compressed rows, so a
-    gather run with either gives the same positions (to the last bit where the compiler keeps the order;
-    1e-6 m allows for fused multiply-adds differing between the two code paths)."""
+    """The implicit grid layout gives the motion of the spring lists. The gather kernels visit a particle's
+    springs in the order of its rows either way, so they agree to the last bit where the compiler keeps
+    the order (1e-6 m allows for fused multiply-adds differing between the two code paths). The serial CPU
+    kernel adds the springs in another order with the grid (particle by particle, not spring by spring):
+    float32 rounding then differs: 1.3e-7 m measured after 12 frames with contacts, checked at 1e-5 m."""
 
-    def run(layout):
+    def run(method, layout):
         # Three spring kinds of different stiffness, unequal spacing along i and j: six rest lengths.
         cloth = grid_cloth(resolution=resolution, size=(0.8, 0.6), pin="top-corners", center=(0.0, 0.8, 0.0))
         model = model_of([cloth], device, spheres=[Sphere(center=(0.0, 0.4, 0.0), radius=0.3)], worlds=2)
         model.adjacency_layout = layout
-        sim = Simulator(model, fps=60.0, method="gather")
+        sim = Simulator(model, fps=60.0, method=method)
         sim.step(12)
         return model.adjacency_is_grid, sim.positions()
 
-    grid, q_grid = run("auto")
-    rows, q_rows = run("rows")
+    grid, q_grid = run("gather", "auto")
+    rows, q_rows = run("gather", "rows")
     assert grid and not rows
     np.testing.assert_allclose(q_grid, q_rows, rtol=0, atol=1e-6)
     assert np.abs(q_rows[0] - q_rows[0, 0]).max() > 0.1  # it moved and deformed
+    frame_method = "block" if device.startswith("cuda") else "serial"
+    np.testing.assert_allclose(run(frame_method, "auto")[1], run(frame_method, "rows")[1], rtol=0, atol=1e-5)
+    np.testing.assert_allclose(run(frame_method, "auto")[1], q_rows, rtol=0, atol=1e-5)
 
 
 def test_grid_layout_needs_one_uniform_grid(device):
