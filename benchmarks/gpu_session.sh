@@ -14,6 +14,10 @@ if [ "$what" = bench ]; then
   timeout 330 python3 -m benchmarks.run --device cuda --json "$out/bench_cuda.jsonl" 2>&1 | tee "$out/bench_cuda.log"
   exit 0
 fi
+if [ "$what" = rerun ]; then
+  timeout 120 python3 -m benchmarks.run --device cuda --cases render,single-32,single-64,single-128,export-off-256,export-256 \
+    --json "$out/bench_cuda_rerun.jsonl" 2>&1 | tee "$out/bench_cuda_rerun.log"
+fi
 timeout 120 python3 -m pytest -q -p no:cacheprovider -k cuda tests/physics tests/test_stability.py tests/test_batch.py \
   2>&1 | tee "$out/pytest_cuda.log" | tail -25
 # Determinism on CUDA: the same scene in two processes must write byte-identical files.

@@ -178,11 +178,17 @@ def run_case(case, device, factories, rounds, target_s, method="auto"):
     name, dim, batch, collisions, export, with_refs = case
     ours = _Ours(device, dim, batch, collisions, export, method)
     refs = {}
+    ref_errors = {}
     if with_refs:
         for ref_name, factory in factories.items():
             if ref_name != "warp" and (dim > 128 or batch > 1):
                 continue  # the array-library references take seconds a frame there
-            refs[ref_name] = _Reference(factory, device, dim, batch)
+            try:
+                refs[ref_name] = _Reference(factory, device, dim, batch)
+            except Exception as err:  # noqa: BLE001 - e.g. a JAX newer than Warp's script: skip that one
+                if ref_name == "warp":
+                    raise
+                ref_errors[ref_name] = f"{type(err).__name__}: {str(err)[:200]}"
     # Frames per timing: enough for about target_s each, from one warm frame.
     warm = _time(ours, 1)
     frames = max(3, min(2000, int(target_s / max(warm, 1e-6))))
@@ -229,6 +235,8 @@ def run_case(case, device, factories, rounds, target_s, method="auto"):
             ref="warp benchmark_cloth_warp.WpIntegrator", ref_frame_ms_median=ref_s * 1e3, speedup=ref_s / frame_s
         )
         record["ref_jit_s"] = refs["warp"].jit_s
+    for k, message in ref_errors.items():
+        record[f"{k}_error"] = message
     for k in refs:
         if k != "warp":
             s = statistics.median(times[k])

@@ -104,11 +104,12 @@ class Renderer:
         self.device = wp.get_device(device)
         self.width, self.height, self.ss = width, height, supersample
         self.samples = wp.zeros((height * supersample, width * supersample), dtype=wp.vec3, device=self.device)
+        self.image = wp.zeros((height, width, 3), dtype=wp.uint8, device=self.device)
         self._mesh = None
 
     def render(self, camera, triangles, points, sphere_centers, sphere_radius, planes, checker: float) -> np.ndarray:
         """One image, uint8 of shape (height, width, 3)."""
-        from .kernels.render import render_samples
+        from .kernels.render import render_samples, resolve_pixels
 
         d = self.device
         pts = (
@@ -143,9 +144,14 @@ class Renderer:
             device=d,
         )  # fmt: skip
         cam.width, cam.height = self.width, self.height
-        img = self.samples.numpy().reshape(self.height, self.ss, self.width, self.ss, 3).mean(axis=(1, 3))
-        # Gamma 2.2 for display.
-        return (np.clip(img, 0.0, 1.0) ** (1.0 / 2.2) * 255.0 + 0.5).astype(np.uint8)
+        wp.launch(
+            resolve_pixels,
+            dim=(self.height, self.width),
+            inputs=[self.samples, self.ss],
+            outputs=[self.image],
+            device=d,
+        )
+        return self.image.numpy().copy()  # on the CPU numpy() is a view of the buffer the next frame reuses
 
 
 def render_frames(frames: Frames, *, view: str = "auto", size=(512, 512), device=None, supersample: int = 2):

@@ -228,7 +228,7 @@ class UsdWriter:
     def write_frame(self, time_code: int, positions: np.ndarray, sphere_centers=None):
         """Adds one time sample: ``positions`` of shape (particle_count, 3); ``sphere_centers``, one list of
         centres per world, defaults to the spheres' keyframed paths."""
-        from pxr import Gf, Vt
+        from pxr import Gf, UsdGeom, Vt
 
         if self._closed:
             raise RuntimeError("the USD writer is closed")
@@ -243,9 +243,11 @@ class UsdWriter:
         q = np.asarray(positions, np.float32).reshape(m.world_count, m.particles_per_world, 3)
         meshes, spheres = self._attrs
         for w, c, points, extent in meshes:
-            pts = np.ascontiguousarray(q[w, c.particle_start : c.particle_start + c.particle_count])
-            points.Set(Vt.Vec3fArray.FromNumpy(pts), time_code)
-            extent.Set(Vt.Vec3fArray.FromNumpy(_extent(pts)), time_code)
+            part = q[w, c.particle_start : c.particle_start + c.particle_count]
+            pts = Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(part))
+            points.Set(pts, time_code)
+            # USD's own extent of the points (numpy's min over axis 0 of (n, 3) took 4 ms at 256^2, this 0.1).
+            extent.Set(UsdGeom.PointBased.ComputeExtent(pts), time_code)
         for w, k, attr in spheres:
             center = (
                 sphere_centers[w][k] if sphere_centers is not None else m.spheres[k].center_at(time_code / self.fps)

@@ -174,3 +174,18 @@ def render_samples(
         light = 0.22 + 0.78 * lit + 0.3 * fill
         color = wp.cw_mul(albedo, wp.vec3(light, light, light))
     image[y, x] = color
+
+
+@wp.kernel(grid_stride=False)
+def resolve_pixels(samples: wp.array2d[wp.vec3], ss: int, image: wp.array3d[wp.uint8]):
+    """Box-filters ``ss`` x ``ss`` samples into a pixel, then gamma 2.2 and 8 bits, on the render device
+    (a host round trip of the samples took most of a GPU frame)."""
+    y, x = wp.tid()
+    c = wp.vec3(0.0)
+    for sy in range(ss):
+        for sx in range(ss):
+            c += samples[y * ss + sy, x * ss + sx]
+    c = c / float(ss * ss)
+    for k in range(3):
+        v = wp.pow(wp.clamp(c[k], 0.0, 1.0), 1.0 / 2.2) * 255.0 + 0.5
+        image[y, x, k] = wp.uint8(int(v))
