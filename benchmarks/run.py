@@ -76,6 +76,8 @@ def _our_simulator(device, dim, batch, collisions, method):
 
 def _layout(sim) -> str:
     """How the springs are read: implicit grid, compressed rows (gather, block) or a spring list."""
+    if sim.method == "serial":
+        return "grid" if sim.model.grid_adjacency.grid_nx > 0 else "springs"
     if sim.method not in ("gather", "block"):
         return "springs"
     return "grid" if sim.model.adjacency_is_grid else "rows"

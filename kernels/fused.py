@@ -31,7 +31,7 @@ class Adjacency:
 
     A world that is one grid cloth (``grid_nx > 0``) needs no lists at all: its springs are the grid's
     fixed neighbour offsets with one rest length per direction, so a substep reads only the particles'
-    own state (~56 bytes a particle instead of ~200 with the lists of a 12-spring particle). The rows are
+    own state (~52 bytes a particle instead of ~200 with the lists of a 12-spring particle). The rows are
     then left empty. Both layouts visit a particle's springs in the same order, so they give the same bits.
     """
 
