@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from types import SimpleNamespace
 
 import numpy as np
 import warp as wp
@@ -173,13 +174,56 @@ class _Operator:
         return float(np.linalg.eigvalsh(t)[-1])
 
 
+def _distinct_worlds(model, q_host: np.ndarray):
+    """A sub-model of one representative of each group of identical worlds, with its positions, or None
+    when every world differs. Copies of a batch that share their stiffness, damping, masses and state have
+    the same spectrum, so the limit of the batch is the limit of its distinct copies: for 4096 identical
+    copies the estimate then costs what one copy's does."""
+    n, s = model.particles_per_world, model.springs_per_world
+    worlds = model.world_count
+    if worlds == 1:
+        return None
+    m = model.materials_per_world
+    ke = model.material_ke_host.reshape(worlds, m)
+    kd = model.material_kd_host.reshape(worlds, m)
+    w = model.inv_mass_host.reshape(worlds, n)
+    q = q_host.reshape(worlds, n * 3)
+    keys = {}
+    for k in range(worlds):
+        keys.setdefault((ke[k].tobytes(), kd[k].tobytes(), w[k].tobytes(), q[k].tobytes()), k)
+    reps = list(keys.values())
+    if len(reps) == worlds:
+        return None
+    r = len(reps)
+    d = model.device
+    local = model.spring_indices_host[:s]
+    sub = SimpleNamespace(
+        device=d,
+        particle_count=r * n,
+        spring_count=r * s,
+        inv_mass_host=w[reps].ravel(),
+        spring_indices=wp.array(np.concatenate([local + k * n for k in range(r)]), dtype=wp.vec2i, device=d),
+        spring_material=wp.array(
+            np.concatenate([model.spring_material_host[:s] + k * m for k in range(r)]), dtype=int, device=d
+        ),
+        material_ke=wp.array(ke[reps].ravel(), dtype=float, device=d),
+        material_kd=wp.array(kd[reps].ravel(), dtype=float, device=d),
+        particle_sqrt_inv_mass=wp.array(np.sqrt(w[reps].ravel()), dtype=float, device=d),
+    )
+    return sub, wp.array(q[reps].reshape(-1, 3), dtype=wp.vec3, device=d)
+
+
 def analyze(model, frame_dt: float, *, drag: float = 0.0, q=None) -> StabilityReport:
     """Estimates the largest stable substep of ``model`` (linearised about ``q``, default its initial shape).
 
     ``drag`` is the largest air drag rate [1/s] of any world: drag also bounds the explicit step.
+    Identical worlds of a batch are analysed once (:func:`_distinct_worlds`).
     """
     if q is None:
         q = wp.array(model.initial_q, dtype=wp.vec3, device=model.device)
+    distinct = _distinct_worlds(model, q.numpy())
+    if distinct is not None:
+        model, q = distinct
     op = _Operator(model, q)
     lam_k = op.lambda_max(1.0, 0.0)
     lam_c = op.lambda_max(0.0, 1.0)

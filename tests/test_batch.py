@@ -106,3 +106,23 @@ def test_bad_vary_is_an_error_naming_the_path(vary, message):
     with pytest.raises(SceneError) as info:
         scene_from_dict(data)
     assert message in str(info.value)
+
+
+def test_identical_copies_are_analysed_once():
+    """The limit of a batch is that of its distinct copies: 64 identical copies give the single copy's
+    estimate exactly (same sub-problem, same start vector), and one stiffer copy among identical soft ones
+    sets the limit as it does alone (0.5%: Lanczos from another start vector)."""
+    from cloth_warp import stability
+
+    one = Simulator.from_scene(_scene(1), device="cpu")
+    many = Simulator.from_scene(_scene(64), device="cpu")
+    assert many.report.h_max == one.report.h_max
+    assert stability._distinct_worlds(many.model, many.model.initial_q) is not None  # analysed as one copy
+    ke = [200.0] * 63 + [20000.0]
+    mixed = Simulator.from_scene(_scene(64, {"cloth.sheet.stretch.ke": ke}), device="cpu")
+    sub, _ = stability._distinct_worlds(mixed.model, mixed.model.initial_q)
+    assert sub.particle_count == 2 * mixed.model.particles_per_world  # one soft, one stiff representative
+    alone = Simulator.from_scene(
+        Scene(cloths=[grid_cloth(8, name="sheet", stretch=Springs(ke=20000.0, kd=0.01))]), device="cpu"
+    )
+    assert mixed.report.h_max == pytest.approx(alone.report.h_max, rel=5e-3)
