@@ -68,6 +68,19 @@ def spring_term(f: wp.vec3, q: wp.vec3, dq: wp.vec3, qj: wp.vec3, dqj: wp.vec3, 
 
 
 @wp.func
+def grid_materials(material_ke: wp.array[float], material_kd: wp.array[float], m: wp.vec3i, base: int):
+    """Stiffness and damping of a grid world's stretch, shear and bend springs."""
+    return (
+        material_ke[base + m[0]],
+        material_kd[base + m[0]],
+        material_ke[base + m[1]],
+        material_kd[base + m[1]],
+        material_ke[base + m[2]],
+        material_kd[base + m[2]],
+    )
+
+
+@wp.func
 def grid_spring_force(
     adjacency: Adjacency,
     material_ke: wp.array[float],
@@ -90,12 +103,7 @@ def grid_spring_force(
     p = base + local
     r = adjacency.grid_rest
     m = adjacency.grid_material
-    ke_s = material_ke[material_base + m[0]]
-    kd_s = material_kd[material_base + m[0]]
-    ke_h = material_ke[material_base + m[1]]
-    kd_h = material_kd[material_base + m[1]]
-    ke_b = material_ke[material_base + m[2]]
-    kd_b = material_kd[material_base + m[2]]
+    ke_s, kd_s, ke_h, kd_h, ke_b, kd_b = grid_materials(material_ke, material_kd, m, material_base)
     f = wp.vec3(0.0)
     # As first particle: (i+1, j), (i, j+1), (i+1, j+1), (i-1, j+1), (i+2, j), (i, j+2).
     if i + 1 < nx:
@@ -274,12 +282,7 @@ def serial_grid_forces(
     m = adjacency.grid_material
     for world in range(q_in.shape[0] // particles_per_world):
         mb = world * materials_per_world
-        ke_s = material_ke[mb + m[0]]
-        kd_s = material_kd[mb + m[0]]
-        ke_h = material_ke[mb + m[1]]
-        kd_h = material_kd[mb + m[1]]
-        ke_b = material_ke[mb + m[2]]
-        kd_b = material_kd[mb + m[2]]
+        ke_s, kd_s, ke_h, kd_h, ke_b, kd_b = grid_materials(material_ke, material_kd, m, mb)
         p = world * particles_per_world
         for j in range(ny):
             for i in range(nx):
