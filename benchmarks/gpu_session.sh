@@ -10,7 +10,7 @@ mkdir -p "$out"
 export PYTHONUNBUFFERED=1
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee "$out/gpu.txt"
 if [ "$what" = bench ]; then
-  # Importing Warp's reference clears the kernel cache: the benchmark runs before anything else of ours.
+  # The benchmark first: the tests after it then reuse its compiled kernels.
   timeout 330 python3 -m benchmarks.run --device cuda --json "$out/bench_cuda.jsonl" 2>&1 | tee "$out/bench_cuda.log"
   exit 0
 fi

@@ -3,8 +3,7 @@
 warp-lang ships it in ``warp/examples/benchmarks``: ``benchmark_cloth.py`` builds the cloth (but runs the
 whole benchmark at import, so only its ``Cloth`` class is taken, from its source) and
 ``benchmark_cloth_warp.py`` (and the PyTorch, JAX and CuPy variants) integrate it. Importing
-``benchmark_cloth_warp`` clears Warp's kernel cache: :func:`load_integrators` must run before any of our
-kernels are compiled.
+``benchmark_cloth_warp`` clears Warp's kernel cache; :func:`load_integrators` keeps it from doing so.
 """
 
 from __future__ import annotations
@@ -120,7 +119,17 @@ def load_integrators(device_is_cuda: bool) -> dict:
     """Integrator factories by name: ``warp`` always; ``pytorch``, ``jax``, ``cupy`` where importable."""
     sys.path.insert(0, _examples_dir())
     factories = {}
-    warp_ref = importlib.import_module("benchmark_cloth_warp")  # clears the kernel cache: first
+    import warp as wp
+
+    # The script clears Warp's whole kernel cache when imported, which would make every later run (and the
+    # tests after a benchmark) compile everything again; it changes nothing that is timed (compilation is
+    # timed apart), so the import runs with that call disabled.
+    clear = wp.clear_kernel_cache
+    wp.clear_kernel_cache = lambda *args, **kwargs: None
+    try:
+        warp_ref = importlib.import_module("benchmark_cloth_warp")
+    finally:
+        wp.clear_kernel_cache = clear
     factories["warp"] = lambda cloth, device: warp_ref.WpIntegrator(cloth, device)
     if device_is_cuda:
         for name, module, cls in (

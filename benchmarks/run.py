@@ -367,7 +367,7 @@ def main(argv=None) -> int:
 
     device = "cuda:0" if args.device == "cuda" else args.device
     is_cuda = device.startswith("cuda")
-    factories = reference.load_integrators(is_cuda)  # before anything of ours compiles (it clears the cache)
+    factories = reference.load_integrators(is_cuda)
 
     import warp as wp
 
