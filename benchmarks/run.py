@@ -84,7 +84,8 @@ def _layout(sim) -> str:
 
 
 def _model_bytes(sim) -> int:
-    """Device bytes of the model, both states, the control and the adjacency."""
+    """Device bytes of the model, both states, the control, the adjacency and the per-spring arrays where
+    the method made them."""
     import warp as wp
 
     total = 0
@@ -97,6 +98,11 @@ def _model_bytes(sim) -> int:
             if isinstance(value, wp.array) and id(value) not in seen:
                 seen.add(id(value))
                 total += value.capacity
+    lazy = list((sim.model._spring_arrays or {}).values()) + [s._particle_f for s in sim.states]
+    for value in (v for v in lazy if v is not None):  # made only for the per-spring kernels
+        if id(value) not in seen:
+            seen.add(id(value))
+            total += value.capacity
     if sim.method in ("gather", "block"):
         adj = sim.model.adjacency
         total += sum(getattr(adj, f).capacity for f in ("offsets", "neighbor", "rest", "material"))

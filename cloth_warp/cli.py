@@ -60,9 +60,12 @@ def main(argv=None) -> int:
 
     # Warp logs every kernel load at INFO level; the command prints its own summary instead.
     wp.config.log_level = wp.LOG_ERROR
-    if args.command == "render":
-        return _render(args)
-    return _simulate(args)
+    try:
+        if args.command == "render":
+            return _render(args)
+        return _simulate(args)
+    except KeyboardInterrupt:  # anywhere else (both commands write their output atomically, at the end)
+        return _fail("interrupted; nothing written", 130)
 
 
 def _load(args):
@@ -125,6 +128,8 @@ def _simulate(args) -> int:
         frames = total - sim.frame
     except (SceneError, StabilityError) as err:
         return _fail(str(err), 2)
+    except KeyboardInterrupt:
+        return _fail("interrupted before the first frame (while preparing the simulation); nothing written", 130)
 
     if not args.quiet:
         print(f"cloth-warp: {sim.stability_summary()}, device {sim.device}", file=sys.stderr)
@@ -158,10 +163,13 @@ def _simulate(args) -> int:
     if preview is not None:
         from .render import render_frames, write_images
 
-        images = render_frames(preview, size=(320, 240), device=sim.device, view="auto")
-        if args.preview.lower().endswith(".png"):
-            images = images[-1:]
-        write_images(args.preview, images, sim.fps)
+        try:
+            images = render_frames(preview, size=(320, 240), device=sim.device, view="auto")
+            if args.preview.lower().endswith(".png"):
+                images = images[-1:]
+            write_images(args.preview, images, sim.fps)
+        except KeyboardInterrupt:
+            return _fail(f"interrupted while rendering the preview; the simulation is complete in {path}", 130)
         if not args.quiet:
             print(f"cloth-warp: preview of {len(preview.points)} frames -> {args.preview}", file=sys.stderr)
     if not args.quiet:

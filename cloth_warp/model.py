@@ -27,10 +27,10 @@ class Model:
 
     Attributes:
         particle_inv_mass: inverse particle masses [1/kg], shape (particle_count,), float; 0 = pinned.
-        particle_sqrt_inv_mass: square roots of ``particle_inv_mass``, for the stability estimate.
         particle_radius: collision thickness [m], shape (particle_count,), float.
         particle_world: world index of each particle, shape (particle_count,), int.
-        spring_indices: particle pairs, shape (spring_count,), vec2i.
+        spring_indices: particle pairs, shape (spring_count,), vec2i (this and the next four: made on
+            first use, see ``_springs``).
         spring_rest_length: rest lengths [m], shape (spring_count,), float.
         spring_material: index into ``material_ke``/``material_kd``, shape (spring_count,), int.
         material_ke: stiffness [N/m] per (world, cloth, kind), shape (material_count,), float.
@@ -65,29 +65,83 @@ class Model:
         self.inv_mass_host = _tile(inv_mass, worlds).astype(np.float32)
         self.material_ke_host = np.tile(np.asarray(builder.material_ke, np.float32), worlds)
         self.material_kd_host = np.tile(np.asarray(builder.material_kd, np.float32), worlds)
-        self.spring_indices_host = _tile(springs, worlds, builder.particle_count).astype(np.int32)
-        self.spring_material_host = _tile(materials, worlds, self.materials_per_world).astype(np.int32)
+        self._springs_local = springs.astype(np.int32)  # world 0's; the others' are offset copies
+        self._materials_local = np.asarray(materials, np.int32)
 
         d = self.device
         self.particle_inv_mass = wp.array(self.inv_mass_host, dtype=float, device=d)
-        self.particle_sqrt_inv_mass = wp.array(np.sqrt(self.inv_mass_host), dtype=float, device=d)
         self.radius_host = _tile(np.concatenate(builder.radii), worlds).astype(np.float32)
         self.particle_radius = wp.array(self.radius_host, dtype=float, device=d)
         self.particle_world = wp.array(np.repeat(np.arange(worlds), builder.particle_count), dtype=int, device=d)
-        self.spring_indices = wp.array(self.spring_indices_host, dtype=wp.vec2i, device=d)
         self.rest_length_host = rest.astype(np.float32)
         """Rest lengths of world 0's springs (host copy: the adjacency is built without device reads)."""
-        self.spring_rest_length = wp.array(_tile(rest, worlds), dtype=float, device=d)
-        self.spring_material = wp.array(self.spring_material_host, dtype=int, device=d)
         self.material_ke = wp.array(self.material_ke_host, dtype=float, device=d)
         self.material_kd = wp.array(self.material_kd_host, dtype=float, device=d)
-        # The same per spring, for the per-spring kernels (an indirection per spring costs ~15% on the CPU).
-        self.spring_ke = wp.array(self.material_ke_host[self.spring_material_host], dtype=float, device=d)
-        self.spring_kd = wp.array(self.material_kd_host[self.spring_material_host], dtype=float, device=d)
 
+        self._spring_arrays = None
         self._adjacency = None
         self._no_adjacency = None
         self._world_mass: dict = {}
+
+    # The per-spring arrays of every world: only the per-spring kernels read them (the "atomic" method and,
+    # for a world that is not one grid, the "serial" CPU frame). The gather and block methods and the
+    # stability estimate never do, so they are made on first use: a 32^2 copy then takes 88 bytes a
+    # particle on the device instead of 225.
+
+    @property
+    def spring_indices_host(self) -> np.ndarray:
+        """Particle pairs of every world's springs, shape (spring_count, 2) (made on each call: world 0's
+        are ``spring_indices_host[:springs_per_world]``, cheaper as ``springs_local``)."""
+        return _tile(self._springs_local, self.world_count, self.particles_per_world)
+
+    @property
+    def spring_material_host(self) -> np.ndarray:
+        """Material of every world's springs, shape (spring_count,) (made on each call)."""
+        return _tile(self._materials_local, self.world_count, self.materials_per_world)
+
+    @property
+    def springs_local(self) -> np.ndarray:
+        """World 0's particle pairs, shape (springs_per_world, 2): every world's, less its particle offset."""
+        return self._springs_local
+
+    @property
+    def materials_local(self) -> np.ndarray:
+        """World 0's spring materials, shape (springs_per_world,)."""
+        return self._materials_local
+
+    def _springs(self, name: str):
+        if self._spring_arrays is None:
+            d, worlds = self.device, self.world_count
+            material = self.spring_material_host
+            self._spring_arrays = {
+                "indices": wp.array(self.spring_indices_host, dtype=wp.vec2i, device=d),
+                "rest": wp.array(np.tile(self.rest_length_host, worlds), dtype=float, device=d),
+                "material": wp.array(material, dtype=int, device=d),
+                # Stiffness and damping per spring (an indirection through the material costs ~15% on the CPU).
+                "ke": wp.array(self.material_ke_host[material], dtype=float, device=d),
+                "kd": wp.array(self.material_kd_host[material], dtype=float, device=d),
+            }
+        return self._spring_arrays[name]
+
+    @property
+    def spring_indices(self):
+        return self._springs("indices")
+
+    @property
+    def spring_rest_length(self):
+        return self._springs("rest")
+
+    @property
+    def spring_material(self):
+        return self._springs("material")
+
+    @property
+    def spring_ke(self):
+        return self._springs("ke")
+
+    @property
+    def spring_kd(self):
+        return self._springs("kd")
 
     def world_mass(self, world: int, cloth: str) -> float:
         """Total mass [kg] of a cloth in one world (as built unless changed per world)."""
@@ -119,10 +173,10 @@ class Model:
                 adj.grid_rest = vec6(*rest)
                 adj.grid_material = wp.vec3i(*material)
             else:
-                n, s = self.particles_per_world, self.springs_per_world
-                pairs = self.spring_indices_host[:s].astype(np.int64)
+                n = self.particles_per_world
+                pairs = self._springs_local.astype(np.int64)
                 rest = self.rest_length_host
-                material = self.spring_material_host[:s]
+                material = self._materials_local
                 # Each spring appears in the rows of both its particles.
                 owner = np.concatenate([pairs[:, 0], pairs[:, 1]])
                 other = np.concatenate([pairs[:, 1], pairs[:, 0]])
@@ -172,7 +226,7 @@ class Model:
             return None
         pairs, _ = grid_springs((n0, n1))
         s = self.springs_per_world
-        if len(pairs) != s or not np.array_equal(pairs, self.spring_indices_host[:s]):
+        if len(pairs) != s or not np.array_equal(pairs, self._springs_local):
             return None
         # The direction classes, in the order grid_springs builds them.
         sizes = [n1 * (n0 - 1), (n1 - 1) * n0, (n1 - 1) * (n0 - 1), (n1 - 1) * (n0 - 1), n1 * (n0 - 2), (n1 - 2) * n0]
@@ -180,7 +234,7 @@ class Model:
         rest, material = [], []
         for a, b in zip(bounds[:-1], bounds[1:], strict=True):
             r = self.rest_length_host[a:b]
-            m = self.spring_material_host[a:b]
+            m = self._materials_local[a:b]
             if b > a and (np.any(r != r[0]) or np.any(m != m[0])):
                 return None
             rest.append(float(r[0]) if b > a else 0.0)
@@ -217,13 +271,14 @@ class Model:
         self.material_kd_host[:] = kd
         self.material_ke.assign(self.material_ke_host)
         self.material_kd.assign(self.material_kd_host)
-        self.spring_ke.assign(self.material_ke_host[self.spring_material_host])
-        self.spring_kd.assign(self.material_kd_host[self.spring_material_host])
+        if self._spring_arrays is not None:
+            material = self.spring_material_host
+            self.spring_ke.assign(self.material_ke_host[material])
+            self.spring_kd.assign(self.material_kd_host[material])
 
     def upload_particles(self):
         """Copies the host inverse masses and radii (after a per-world change) to the device."""
         self.particle_inv_mass.assign(self.inv_mass_host)
-        self.particle_sqrt_inv_mass.assign(np.sqrt(self.inv_mass_host))
         self.particle_radius.assign(self.radius_host)
 
     def state(self) -> State:
@@ -246,13 +301,21 @@ class State:
         particle_q: positions [m], shape (particle_count,), vec3.
         particle_dq: displacement over the last substep [m], ``q - q_prev``, shape (particle_count,), vec3.
         particle_f: accumulated spring forces [N], shape (particle_count,), vec3; zeroed by the integrator.
+            Made on first use: only the per-spring kernels accumulate forces (the gather and block
+            methods keep them in registers), which saves 12 bytes a particle a state.
     """
 
     def __init__(self, model: Model, dt: float = 1.0):
         d = model.device
         self.particle_q = wp.array(model.initial_q, dtype=wp.vec3, device=d)
         self.particle_dq = wp.zeros(model.particle_count, dtype=wp.vec3, device=d)
-        self.particle_f = wp.zeros(model.particle_count, dtype=wp.vec3, device=d)
+        self._particle_f = None
+
+    @property
+    def particle_f(self):
+        if self._particle_f is None:
+            self._particle_f = wp.zeros(self.particle_q.shape[0], dtype=wp.vec3, device=self.particle_q.device)
+        return self._particle_f
 
     def set_velocity(self, velocity: np.ndarray, dt: float):
         """Sets the displacement so that the state moves at ``velocity`` [m/s] with substep ``dt`` [s]."""

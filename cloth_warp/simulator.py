@@ -102,6 +102,11 @@ class Simulator:
             _ = model.grid_adjacency
         self.control = model.control()
         self.states = [model.state(), model.state()]
+        if self.method in ("atomic", "serial"):
+            # Made now, not first inside a CUDA graph capture: the forces and per-spring arrays they read.
+            for state in self.states:
+                _ = state.particle_f
+            _ = model.spring_indices
         self.cur = 0
         self.frame = 0
         self.time = 0.0
@@ -236,14 +241,34 @@ class Simulator:
                 self.cur = 1 - self.cur
         launch_find_bad_particle(m, self.states[self.cur], dt, self._first_bad)
 
+    def _block_threads(self) -> int:
+        """Threads a block for the ``block`` method: the world's particles rounded up to whole warps."""
+        from .kernels.block import BLOCK_THREADS
+
+        return min(BLOCK_THREADS, max(32, -(-self.model.particles_per_world // 32) * 32))
+
+    def load_kernels(self):
+        """Compiles (or loads from Warp's cache) every kernel module a frame launches with this method.
+
+        The first frame would do it anyway; a run that writes a file calls this before opening it, because
+        while a module compiles (seconds, once per machine) Python cannot act on Ctrl-C: interrupted then, the
+        run stops when the compile ends, with nothing written yet.
+        """
+        from .kernels import block, collide, fused, integrate, springs
+
+        modules = {"atomic": [springs, collide], "gather": [fused], "block": [block], "serial": [fused]}
+        for module in modules[self.method] + [integrate]:  # integrate: the bad-state check of every frame
+            dim = self._block_threads() if module is block else None
+            wp.load_module(module, device=self.device, block_dim=dim)
+
     def _launch_frame(self):
         """All substeps of a frame in one launch; the states alternate exactly as one launch a substep."""
         m, c, n = self.model, self.control, self.substeps
         a, b = self.states[self.cur], self.states[1 - self.cur]
         if self.method == "block":
-            from .kernels.block import BLOCK_THREADS, simulate_frame_block
+            from .kernels.block import simulate_frame_block
 
-            block = min(BLOCK_THREADS, max(32, -(-m.particles_per_world // 32) * 32))
+            block = self._block_threads()
             wp.launch(
                 simulate_frame_block,
                 dim=m.world_count * block,

@@ -174,57 +174,71 @@ class _Operator:
         return float(np.linalg.eigvalsh(t)[-1])
 
 
-def _distinct_worlds(model, q_host: np.ndarray):
-    """A sub-model of one representative of each group of identical worlds, with its positions, or None
-    when every world differs. Copies of a batch that share their stiffness, damping, masses and state have
-    the same spectrum, so the limit of the batch is the limit of its distinct copies: for 4096 identical
-    copies the estimate then costs what one copy's does."""
-    n, s = model.particles_per_world, model.springs_per_world
-    worlds = model.world_count
+# At most this many particles are analysed at once: a batch of distinct copies is estimated in chunks,
+# so the estimate's temporary arrays (24 bytes a spring) stay small however large the batch.
+CHUNK_PARTICLES = 1 << 22
+
+
+def representative_worlds(model, q_host: np.ndarray) -> list[int]:
+    """One world of each group of identical worlds (same stiffness, damping, masses and positions).
+
+    Identical copies have the same spectrum, so the limit of a batch is the limit of its distinct copies:
+    4096 identical copies cost what one does."""
+    n, m, worlds = model.particles_per_world, model.materials_per_world, model.world_count
     if worlds == 1:
-        return None
-    m = model.materials_per_world
+        return [0]
     ke = model.material_ke_host.reshape(worlds, m)
     kd = model.material_kd_host.reshape(worlds, m)
     w = model.inv_mass_host.reshape(worlds, n)
-    q = q_host.reshape(worlds, n * 3)
-    keys = {}
+    q = np.ascontiguousarray(q_host, dtype=np.float32).reshape(worlds, n * 3)
+    keys: dict = {}
     for k in range(worlds):
         keys.setdefault((ke[k].tobytes(), kd[k].tobytes(), w[k].tobytes(), q[k].tobytes()), k)
-    reps = list(keys.values())
-    if len(reps) == worlds:
-        return None
-    r = len(reps)
-    d = model.device
-    local = model.spring_indices_host[:s]
+    return list(keys.values())
+
+
+def _sub_model(model, q_host: np.ndarray, worlds: list[int]):
+    """The springs, materials and masses of ``worlds`` as a model of their own (from the host mirrors: the
+    model's own per-spring device arrays are never needed), and their positions."""
+    n, s, m = model.particles_per_world, model.springs_per_world, model.materials_per_world
+    r, d = len(worlds), model.device
+    w = model.inv_mass_host.reshape(model.world_count, n)[worlds].ravel()
+    local = model.springs_local
     sub = SimpleNamespace(
         device=d,
         particle_count=r * n,
         spring_count=r * s,
-        inv_mass_host=w[reps].ravel(),
+        inv_mass_host=w,
         spring_indices=wp.array(np.concatenate([local + k * n for k in range(r)]), dtype=wp.vec2i, device=d),
         spring_material=wp.array(
-            np.concatenate([model.spring_material_host[:s] + k * m for k in range(r)]), dtype=int, device=d
+            np.concatenate([model.materials_local + k * m for k in range(r)]), dtype=int, device=d
         ),
-        material_ke=wp.array(ke[reps].ravel(), dtype=float, device=d),
-        material_kd=wp.array(kd[reps].ravel(), dtype=float, device=d),
-        particle_sqrt_inv_mass=wp.array(np.sqrt(w[reps].ravel()), dtype=float, device=d),
+        material_ke=wp.array(model.material_ke_host.reshape(-1, m)[worlds].ravel(), dtype=float, device=d),
+        material_kd=wp.array(model.material_kd_host.reshape(-1, m)[worlds].ravel(), dtype=float, device=d),
+        particle_sqrt_inv_mass=wp.array(np.sqrt(w), dtype=float, device=d),
     )
-    return sub, wp.array(q[reps].reshape(-1, 3), dtype=wp.vec3, device=d)
+    q = np.asarray(q_host, np.float32).reshape(model.world_count, n, 3)[worlds].reshape(-1, 3)
+    return sub, wp.array(q, dtype=wp.vec3, device=d)
 
 
 def analyze(model, frame_dt: float, *, drag: float = 0.0, q=None) -> StabilityReport:
     """Estimates the largest stable substep of ``model`` (linearised about ``q``, default its initial shape).
 
-    ``drag`` is the largest air drag rate [1/s] of any world: drag also bounds the explicit step.
-    Identical worlds of a batch are analysed once (:func:`_distinct_worlds`).
+    ``drag`` is the largest air drag rate [1/s] of any world: drag also bounds the explicit step. Identical
+    worlds of a batch are analysed once (:func:`representative_worlds`), distinct ones in chunks of at most
+    ``CHUNK_PARTICLES``; the batch's limit is the smallest.
     """
-    if q is None:
-        q = wp.array(model.initial_q, dtype=wp.vec3, device=model.device)
-    distinct = _distinct_worlds(model, q.numpy())
-    if distinct is not None:
-        model, q = distinct
-    op = _Operator(model, q)
+    q_host = model.initial_q if q is None else q.numpy()
+    worlds = representative_worlds(model, q_host)
+    per_chunk = max(1, CHUNK_PARTICLES // max(1, model.particles_per_world))
+    reports = [
+        _analyze(_Operator(*_sub_model(model, q_host, worlds[k : k + per_chunk])), frame_dt, drag)
+        for k in range(0, len(worlds), per_chunk)
+    ]
+    return min(reports, key=lambda r: r.h_max)
+
+
+def _analyze(op: _Operator, frame_dt: float, drag: float) -> StabilityReport:
     lam_k = op.lambda_max(1.0, 0.0)
     lam_c = op.lambda_max(0.0, 1.0)
 

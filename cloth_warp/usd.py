@@ -444,6 +444,7 @@ def simulate_to_usd(
     from tqdm import tqdm
 
     check_output_path(path)
+    sim.load_kernels()  # compiled before the file exists: see Simulator.load_kernels
     writer = UsdWriter(path, sim.model, fps=sim.fps, spacing=spacing, chunk_frames=chunk_frames, total_frames=frames)
     exporter = FrameExporter(writer, sim)
     try:

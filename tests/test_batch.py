@@ -117,12 +117,22 @@ def test_identical_copies_are_analysed_once():
     one = Simulator.from_scene(_scene(1), device="cpu")
     many = Simulator.from_scene(_scene(64), device="cpu")
     assert many.report.h_max == one.report.h_max
-    assert stability._distinct_worlds(many.model, many.model.initial_q) is not None  # analysed as one copy
+    assert stability.representative_worlds(many.model, many.model.initial_q) == [0]
     ke = [200.0] * 63 + [20000.0]
     mixed = Simulator.from_scene(_scene(64, {"cloth.sheet.stretch.ke": ke}), device="cpu")
-    sub, _ = stability._distinct_worlds(mixed.model, mixed.model.initial_q)
-    assert sub.particle_count == 2 * mixed.model.particles_per_world  # one soft, one stiff representative
+    assert stability.representative_worlds(mixed.model, mixed.model.initial_q) == [0, 63]
     alone = Simulator.from_scene(
         Scene(cloths=[grid_cloth(8, name="sheet", stretch=Springs(ke=20000.0, kd=0.01))]), device="cpu"
     )
     assert mixed.report.h_max == pytest.approx(alone.report.h_max, rel=5e-3)
+
+
+def test_distinct_copies_are_analysed_in_chunks(monkeypatch):
+    """Chunks bound the estimate's memory and do not change its answer: the smallest limit of any chunk."""
+    from cloth_warp import stability
+
+    vary = {"cloth.sheet.stretch.ke": {"linspace": [200.0, 20000.0]}}
+    whole = Simulator.from_scene(_scene(6, vary), device="cpu").report.h_max
+    monkeypatch.setattr(stability, "CHUNK_PARTICLES", 2 * 64)  # two 8 x 8 copies a chunk
+    chunked = Simulator.from_scene(_scene(6, vary), device="cpu").report.h_max
+    assert chunked == pytest.approx(whole, rel=5e-3)

@@ -87,6 +87,37 @@ def test_ctrl_c_keeps_the_frames_so_far(tmp_path):
     assert not [f for f in os.listdir(tmp_path) if ".tmp" in f]
 
 
+def test_ctrl_c_before_the_first_frame_writes_nothing(tmp_path, monkeypatch, capsys):
+    """Ctrl-C while the simulation is prepared (kernels compiling, the stability estimate: Python sees the
+    signal only when they return) ends with 130 and one line, and no file appears."""
+    from cloth_warp import cli
+    from cloth_warp.simulator import Simulator
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(Simulator, "from_scene", interrupted)
+    out = tmp_path / "demo.usda"
+    assert cli.main(["demo", "--out", str(out), "--device", "cpu", "--quiet"]) == 130
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["cloth-warp: error: interrupted before the first frame (while preparing the simulation); "
+                   "nothing written"]  # fmt: skip
+    assert os.listdir(tmp_path) == []
+
+
+def test_kernels_compile_before_the_output_file_exists(tmp_path, monkeypatch):
+    """simulate_to_usd loads every kernel module of the method first: a Ctrl-C during a first-time compile
+    then finds no file half made, and from the first frame on it is answered at once."""
+    from cloth_warp import demo_scene, usd
+    from cloth_warp.simulator import Simulator
+
+    sim = Simulator.from_scene(demo_scene(), device="cpu")
+    seen = []
+    monkeypatch.setattr(sim, "load_kernels", lambda: seen.append(os.listdir(tmp_path)))
+    usd.simulate_to_usd(sim, str(tmp_path / "d.usdc"), frames=1)
+    assert seen == [[]]
+
+
 def test_error_names_the_batch_copy():
     import pytest
 
