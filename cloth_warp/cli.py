@@ -2,7 +2,8 @@
 ``render`` a USD file to pictures.
 
 Exit status: 0 done; 1 the simulation failed while running (the frames so far are kept); 2 bad input
-(one line naming the field and value, nothing written); 130 interrupted (the frames so far are kept).
+(one line naming the field and value, nothing written); 130 interrupted, 143 terminated (SIGTERM) (the frames so
+far are kept).
 """
 
 from __future__ import annotations
@@ -49,6 +50,19 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (a batch scheduler's time limit, ``kill``): handled as Ctrl-C is, the frames so far kept."""
+
+
+def _on_sigterm(signum, frame):
+    raise Terminated
+
+
+def _interrupt_status(err: BaseException) -> tuple[str, int]:
+    """How an interruption is named, and its exit status (128 + the signal, as a shell reports it)."""
+    return ("terminated (SIGTERM)", 143) if isinstance(err, Terminated) else ("interrupted", 130)
+
+
 def _fail(message: str, status: int) -> int:
     print(f"cloth-warp: error: {message}", file=sys.stderr)
     return status
@@ -60,12 +74,18 @@ def main(argv=None) -> int:
 
     # Warp logs every kernel load at INFO level; the command prints its own summary instead.
     wp.config.log_level = wp.LOG_ERROR
+    import signal
+
+    previous = signal.signal(signal.SIGTERM, _on_sigterm)
     try:
         if args.command == "render":
             return _render(args)
         return _simulate(args)
-    except KeyboardInterrupt:  # anywhere else (both commands write their output atomically, at the end)
-        return _fail("interrupted; nothing written", 130)
+    except KeyboardInterrupt as err:  # anywhere else (both commands write their output atomically, at the end)
+        what, status = _interrupt_status(err)
+        return _fail(f"{what}; nothing written", status)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def _load(args):
@@ -128,8 +148,9 @@ def _simulate(args) -> int:
         frames = total - sim.frame
     except (SceneError, StabilityError) as err:
         return _fail(str(err), 2)
-    except KeyboardInterrupt:
-        return _fail("interrupted before the first frame (while preparing the simulation); nothing written", 130)
+    except KeyboardInterrupt as err:
+        what, status = _interrupt_status(err)
+        return _fail(f"{what} before the first frame (while preparing the simulation); nothing written", status)
 
     if not args.quiet:
         print(f"cloth-warp: {sim.stability_summary()}, device {sim.device}", file=sys.stderr)
@@ -153,8 +174,9 @@ def _simulate(args) -> int:
         path = simulate_to_usd(sim, args.out, frames, progress=not args.quiet, spacing=spacing, on_frame=on_frame)
     except KeyboardInterrupt as err:
         kept = getattr(err, "partial_output", None)
+        what, status = _interrupt_status(err)
         return _fail(
-            f"interrupted at frame {sim.frame}" + (f"; frames up to {sim.frame} kept in {kept}" if kept else ""), 130
+            f"{what} at frame {sim.frame}" + (f"; frames up to {sim.frame} kept in {kept}" if kept else ""), status
         )
     except (SimulationError, ClothWarpError) as err:
         kept = getattr(err, "partial_output", None)
@@ -168,8 +190,9 @@ def _simulate(args) -> int:
             if args.preview.lower().endswith(".png"):
                 images = images[-1:]
             write_images(args.preview, images, sim.fps)
-        except KeyboardInterrupt:
-            return _fail(f"interrupted while rendering the preview; the simulation is complete in {path}", 130)
+        except KeyboardInterrupt as err:
+            what, status = _interrupt_status(err)
+            return _fail(f"{what} while rendering the preview; the simulation is complete in {path}", status)
         if not args.quiet:
             print(f"cloth-warp: preview of {len(preview.points)} frames -> {args.preview}", file=sys.stderr)
     if not args.quiet:

@@ -8,6 +8,7 @@ import sys
 import time
 
 import numpy as np
+import pytest
 from helpers import validate_usd
 
 UNSTABLE = """
@@ -61,7 +62,11 @@ def test_failed_run_never_clobbers_an_existing_file(tmp_path):
     validate_usd(tmp_path / "out.partial.usda")
 
 
-def test_ctrl_c_keeps_the_frames_so_far(tmp_path):
+@pytest.mark.parametrize(
+    "sig, status, word", [(signal.SIGINT, 130, "interrupted"), (signal.SIGTERM, 143, "terminated")]
+)
+def test_ctrl_c_keeps_the_frames_so_far(tmp_path, sig, status, word):
+    """Ctrl-C, or SIGTERM (a batch scheduler's time limit), keeps the frames so far in a valid file."""
     scene = tmp_path / "long.toml"
     scene.write_text('[simulation]\nframes = 100000\n[[cloth]]\nname = "c"\nresolution = [16, 16]\npin = "corners"\n')
     proc = subprocess.Popen(
@@ -69,6 +74,9 @@ def test_ctrl_c_keeps_the_frames_so_far(tmp_path):
         cwd=tmp_path,
         stderr=subprocess.PIPE,
         text=True,
+        # A shell without job control starts background commands with SIGINT ignored, and children inherit
+        # that: under such a CI runner the signal below would never arrive. Ctrl-C as at a terminal.
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     # Wait until it is simulating (the temporary file appears), then interrupt.
     deadline = time.time() + 120
@@ -76,11 +84,11 @@ def test_ctrl_c_keeps_the_frames_so_far(tmp_path):
         time.sleep(0.1)
     time.sleep(1.0)
     t0 = time.time()
-    proc.send_signal(signal.SIGINT)
+    proc.send_signal(sig)
     _, err = proc.communicate(timeout=60)
-    assert proc.returncode == 130, err
+    assert proc.returncode == status, err
     assert time.time() - t0 < 5.0  # within a second or two, and then some for a loaded CI machine
-    assert "interrupted at frame" in err and "kept in" in err
+    assert f"{word}" in err and "at frame" in err and "kept in" in err
     start, end = _time_codes(tmp_path / "long.usdc")
     assert start == 0.0 and end >= 1
     validate_usd(tmp_path / "long.usdc", expected_samples=int(end) + 1)
