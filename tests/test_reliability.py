@@ -85,7 +85,10 @@ def test_ctrl_c_keeps_the_frames_so_far(tmp_path, sig, status, word):
     time.sleep(1.0)
     t0 = time.time()
     proc.send_signal(sig)
-    _, err = proc.communicate(timeout=60)
+    try:
+        _, err = proc.communicate(timeout=60)
+    finally:
+        proc.kill()  # a run that ignored the signal must not outlive the test (a no-op once it has exited)
     assert proc.returncode == status, err
     assert time.time() - t0 < 5.0  # within a second or two, and then some for a loaded CI machine
     assert f"{word}" in err and "at frame" in err and "kept in" in err
