@@ -263,26 +263,41 @@ def serial_term(f: wp.array[wp.vec3], q: wp.vec3, dq: wp.vec3, q_in: wp.array[wp
 
 
 @wp.func
-def serial_grid_forces(
+def serial_grid_substep(
     adjacency: Adjacency,
     material_ke: wp.array[float],
     material_kd: wp.array[float],
     particles_per_world: int,
     materials_per_world: int,
+    particle_inv_mass: wp.array[float],
+    particle_radius: wp.array[float],
+    world_gravity: wp.array[wp.vec3],
+    world_drag: wp.array[float],
+    colliders: Colliders,
     q_in: wp.array[wp.vec3],
     dq_in: wp.array[wp.vec3],
     f: wp.array[wp.vec3],
-    inv_dt: float,
+    alpha: float,
+    frame_dt: float,
+    dt: float,
+    q_out: wp.array[wp.vec3],
+    dq_out: wp.array[wp.vec3],
 ):
-    """Every spring of grid worlds once, particle by particle: the six springs where the particle comes
-    first (see ``grid_spring_force``), its own state loaded once for all six and no spring lists read."""
+    """A substep of grid worlds in one pass, particle by particle: the six springs where the particle comes
+    first (see ``grid_spring_force``), with its own state loaded once for all six and no spring lists read;
+    its other six springs belong to particles before it, so its force is then complete and it is
+    integrated and collided at once, while its state is still in registers."""
     nx = adjacency.grid_nx
     ny = adjacency.grid_ny
     r = adjacency.grid_rest
     m = adjacency.grid_material
+    inv_dt = 1.0 / dt
+    collide = colliders.spheres_per_world + colliders.planes_per_world > 0
     for world in range(q_in.shape[0] // particles_per_world):
         mb = world * materials_per_world
         ke_s, kd_s, ke_h, kd_h, ke_b, kd_b = grid_materials(material_ke, material_kd, m, mb)
+        gravity = world_gravity[world]
+        drag = world_drag[world]
         p = world * particles_per_world
         for j in range(ny):
             for i in range(nx):
@@ -301,7 +316,17 @@ def serial_grid_forces(
                     fp += serial_term(f, q, dq, q_in, dq_in, p + 2, r[4], ke_b, kd_b, inv_dt)
                 if j + 2 < ny:
                     fp += serial_term(f, q, dq, q_in, dq_in, p + 2 * nx, r[5], ke_b, kd_b, inv_dt)
-                wp.atomic_add(f, p, fp)
+                w = particle_inv_mass[p]
+                if w == 0.0:
+                    q_out[p] = q
+                    dq_out[p] = wp.vec3(0.0)
+                else:
+                    q, dq = advance_particle(q, dq, f[p] + fp, w, gravity, drag, dt)
+                    if collide:
+                        q, dq = resolve_collisions(colliders, q, dq, particle_radius[p], world, alpha, frame_dt, dt)
+                    q_out[p] = q
+                    dq_out[p] = dq
+                f[p] = wp.vec3(0.0)
                 p += 1
     return 0
 
@@ -332,21 +357,22 @@ def serial_substep(
     q_out: wp.array[wp.vec3],
     dq_out: wp.array[wp.vec3],
 ):
-    inv_dt = 1.0 / dt
     if adjacency.grid_nx > 0:
-        serial_grid_forces(
-            adjacency, material_ke, material_kd, particles_per_world, materials_per_world, q_in, dq_in, f, inv_dt
-        )
-    else:
-        for s in range(spring_indices.shape[0]):
-            ij = spring_indices[s]
-            i = ij[0]
-            # On the CPU device an "atomic" add is a plain in-place add: cheaper than load, add, store.
-            wp.atomic_add(
-                f, i,
-                serial_term(f, q_in[i], dq_in[i], q_in, dq_in, ij[1], spring_rest_length[s], spring_ke[s],
-                            spring_kd[s], inv_dt),
-            )  # fmt: skip
+        return serial_grid_substep(
+            adjacency, material_ke, material_kd, particles_per_world, materials_per_world, particle_inv_mass,
+            particle_radius, world_gravity, world_drag, colliders, q_in, dq_in, f, alpha, frame_dt, dt, q_out,
+            dq_out,
+        )  # fmt: skip
+    inv_dt = 1.0 / dt
+    for s in range(spring_indices.shape[0]):
+        ij = spring_indices[s]
+        i = ij[0]
+        # On the CPU device an "atomic" add is a plain in-place add: cheaper than load, add, store.
+        wp.atomic_add(
+            f, i,
+            serial_term(f, q_in[i], dq_in[i], q_in, dq_in, ij[1], spring_rest_length[s], spring_ke[s],
+                        spring_kd[s], inv_dt),
+        )  # fmt: skip
     collide = colliders.spheres_per_world + colliders.planes_per_world > 0
     for i in range(q_in.shape[0]):
         w = particle_inv_mass[i]
