@@ -73,12 +73,17 @@ def make_camera(view: str, bounds_lo, bounds_hi, width: int, height: int):
         azimuth, elevation = {"auto": (35.0, 25.0), "front": (0.0, 15.0), "side": (90.0, 15.0)}[view]
         a, e = math.radians(azimuth), math.radians(elevation)
         direction = np.array([math.sin(a) * math.cos(e), math.sin(e), math.cos(a) * math.cos(e)])
-        radius = float(np.linalg.norm(half))
         tan_half = math.tan(math.radians(FOV_DEGREES) / 2.0)
-        # Far enough that the bounding sphere fits the narrower of the two fields of view.
-        distance = radius / math.sin(math.atan(tan_half * min(1.0, aspect))) * 1.02
+        forward, right, up = _look_at(center + direction, center, (0.0, 1.0, 0.0))
+        # The nearest eye on that line that sees all eight corners of the box: a corner at r from the
+        # centre lies (r.right, r.up) off the axis at depth distance - r.direction, and must be within
+        # tan_half (times the aspect across) of it. Tighter than fitting the bounding sphere, which leaves a
+        # long row of batch copies small in the middle of the picture.
+        corners = center + half * np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)])
+        rel = corners - center
+        need = np.maximum(np.abs(rel @ right) / (tan_half * aspect), np.abs(rel @ up) / tan_half) + rel @ direction
+        distance = float(need.max()) * 1.05 + 1e-3
         eye = center + direction * distance
-        forward, right, up = _look_at(eye, center, (0.0, 1.0, 0.0))
         cam.orthographic = 0
         cam.tan_half_fov = tan_half
     cam.eye = wp.vec3(*eye)

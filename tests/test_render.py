@@ -139,3 +139,25 @@ def test_bad_render_input_is_one_line_and_exit_2(tmp_path, args, message):
 def test_frames_type_is_plain_data():
     f = Frames(triangles=np.zeros((0, 3), np.int32))
     assert f.points == [] and f.fps == 24.0
+
+
+@pytest.mark.parametrize("view", ["auto", "front", "side"])
+@pytest.mark.parametrize("size", [(320, 240), (720, 300), (200, 400)])
+def test_perspective_camera_frames_the_box_tightly(view, size):
+    """Every corner of the bounds projects inside the image, and the box fills it along one axis (within
+    the 5% margin): a long row of batch copies is not left small in the middle."""
+    from cloth_warp.render import FOV_DEGREES, make_camera
+
+    lo, hi = np.array([-0.5, 0.0, -0.6]), np.array([4.5, 1.2, 0.5])
+    cam = make_camera(view, lo, hi, *size)
+    eye, fwd, right, up = (np.array(v, np.float64) for v in (cam.eye, cam.forward, cam.right, cam.up))
+    tan_half = np.tan(np.radians(FOV_DEGREES) / 2.0)
+    aspect = size[0] / size[1]
+    extent = []
+    for corner in np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]):
+        r = corner - eye
+        depth = r @ fwd
+        assert depth > 0.0
+        extent.append(max(abs(r @ right) / depth / (tan_half * aspect), abs(r @ up) / depth / tan_half))
+    assert max(extent) <= 1.0
+    assert max(extent) >= 0.9
