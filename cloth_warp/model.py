@@ -22,6 +22,14 @@ def _tile(a: np.ndarray, worlds: int, offset: int = 0) -> np.ndarray:
     return reps
 
 
+def _no_rows(adj, device):
+    """Fills an adjacency's compressed rows with one-element placeholders (a kernel argument needs arrays)."""
+    adj.offsets = wp.zeros(1, dtype=int, device=device)
+    adj.neighbor = wp.zeros(1, dtype=int, device=device)
+    adj.rest = wp.zeros(1, dtype=float, device=device)
+    adj.material = wp.zeros(1, dtype=int, device=device)
+
+
 class Model:
     """Static description of the simulated system on one device.
 
@@ -165,10 +173,7 @@ class Model:
             d = self.device
             if grid is not None:
                 resolution, rest, material = grid
-                adj.offsets = wp.zeros(1, dtype=int, device=d)
-                adj.neighbor = wp.zeros(1, dtype=int, device=d)
-                adj.rest = wp.zeros(1, dtype=float, device=d)
-                adj.material = wp.zeros(1, dtype=int, device=d)
+                _no_rows(adj, d)
                 adj.grid_nx, adj.grid_ny = int(resolution[0]), int(resolution[1])
                 adj.grid_rest = vec6(*rest)
                 adj.grid_material = wp.vec3i(*material)
@@ -201,10 +206,7 @@ class Model:
             from .kernels.fused import Adjacency
 
             adj = Adjacency()
-            adj.offsets = wp.zeros(1, dtype=int, device=self.device)
-            adj.neighbor = wp.zeros(1, dtype=int, device=self.device)
-            adj.rest = wp.zeros(1, dtype=float, device=self.device)
-            adj.material = wp.zeros(1, dtype=int, device=self.device)
+            _no_rows(adj, self.device)
             adj.grid_nx = 0
             adj.grid_ny = 0
             self._no_adjacency = adj
