@@ -89,6 +89,7 @@ class Model:
         self._spring_arrays = None
         self._adjacency = None
         self._no_adjacency = None
+        self._grid = False  # not looked for yet (None: not a grid)
         self._world_mass: dict = {}
 
     # The per-spring arrays of every world: only the per-spring kernels read them (the "atomic" method and,
@@ -218,7 +219,13 @@ class Model:
 
     def _grid_layout(self):
         """(resolution, six rest lengths, three materials) when world 0 is exactly one grid cloth whose
-        springs are those of ``grid_springs`` with one rest length and material per direction; else None."""
+        springs are those of ``grid_springs`` with one rest length and material per direction; else None.
+        Found once (the topology never changes): the serial launch asks every frame."""
+        if self._grid is False:
+            self._grid = self._find_grid_layout()
+        return self._grid
+
+    def _find_grid_layout(self):
         from .builder import grid_springs
 
         if len(self.cloths) != 1 or self.cloths[0].resolution is None:
