@@ -132,6 +132,7 @@ class _Ours:
             )
             self.exporter = FrameExporter(self.writer, self.sim)
             self.time_code = 0
+        self.copy_out = True  # False: the simulation alone, to show how close the kernels are to their bound
 
     def frame(self):
         import warp as wp
@@ -142,13 +143,25 @@ class _Ours:
             # times the slower of simulating and writing.
             self.exporter.submit(self.time_code, self.sim.state.particle_q)
             self.time_code += 1
-        else:
+        elif self.copy_out:
             wp.copy(self.host, self.sim.state.particle_q)
             wp.synchronize_device(self.sim.device)
 
     def sync(self):
+        import warp as wp
+
         if self.exporter is not None:
             self.exporter.wait()  # a timing ends when its last frame is written
+        else:
+            wp.synchronize_device(self.sim.device)
+
+    def time_without_copy(self, frames: int) -> float:
+        """Seconds a frame of the simulation alone: no host copy, one synchronisation at the end."""
+        self.copy_out = False
+        try:
+            return _time(self, frames)
+        finally:
+            self.copy_out = True
 
     def close(self):
         if self.exporter is not None:
@@ -201,10 +214,12 @@ def run_case(case, device, factories, rounds, target_s, method="auto"):
     warm = _time(ours, 1)
     frames = max(3, min(2000, int(target_s / max(warm, 1e-6))))
     ref_frames = {k: max(2, min(2000, int(target_s / max(_time(r, 1), 1e-6)))) for k, r in refs.items()}
-    times = {"ours": []}
+    times = {"ours": [], "sim": []}
     times.update({k: [] for k in refs})
     for _ in range(rounds):  # interleaved
         times["ours"].append(_time(ours, frames))
+        if not export:
+            times["sim"].append(ours.time_without_copy(frames))
         for k, r in refs.items():
             times[k].append(_time(r, ref_frames[k]))
     ours.close()
@@ -237,6 +252,12 @@ def run_case(case, device, factories, rounds, target_s, method="auto"):
         "bytes_per_particle": model_bytes / sim.model.particle_count,
         "bytes_per_world": model_bytes / batch,
     }
+    if times["sim"]:
+        # The same frames without the copy to the host that the reference's frame includes.
+        sim_s = statistics.median(times["sim"])
+        record.update(
+            sim_frame_ms_median=sim_s * 1e3, sim_particle_substeps_per_s=sim.model.particle_count * sim.substeps / sim_s
+        )
     if "warp" in refs:
         ref_s = statistics.median(times["warp"])
         record.update(
@@ -390,6 +411,7 @@ def main(argv=None) -> int:
     target = 0.15 if args.quick else 0.3
     header = (
         f"{'case':<18}{'particles':>10}{'ms/frame':>10}{'ref ms':>10}{'speedup':>9}{'p-substeps/s':>14}{'jit s':>7}"
+        f"{'sim ms':>9}"
     )
     print(header)
     records = []
@@ -413,7 +435,8 @@ def main(argv=None) -> int:
         speedup_text = f"{record['speedup']:.2f}x" if ref else "-"
         print(
             f"{record['case']:<18}{record['particles']:>10}{record['frame_ms_median']:>10.3f}"
-            f"{ref_text:>10}{speedup_text:>9}{record['particle_substeps_per_s']:>14.3g}{record['jit_s']:>7.1f}",
+            f"{ref_text:>10}{speedup_text:>9}{record['particle_substeps_per_s']:>14.3g}{record['jit_s']:>7.1f}"
+            f"{record.get('sim_frame_ms_median', float('nan')):>9.3f}",
             flush=True,
         )
         records.append(record)
