@@ -61,7 +61,7 @@ def spring_term(f: wp.vec3, q: wp.vec3, dq: wp.vec3, qj: wp.vec3, dqj: wp.vec3, 
     xij = q - qj
     length = wp.length(xij)
     if length >= MIN_SPRING_LENGTH:
-        d = xij / length
+        d = xij * (1.0 / length)  # one division, not three: a GPU substep is bound by this arithmetic
         vij = (dq - dqj) * inv_dt
         f = f - (ke * (length - rest) + kd * wp.dot(vij, d)) * d
     return f
@@ -87,20 +87,20 @@ def grid_spring_force(
     material_kd: wp.array[float],
     q_in: wp.array[wp.vec3],
     dq_in: wp.array[wp.vec3],
-    local: int,
-    base: int,
+    i: int,
+    j: int,
+    nx: int,
+    ny: int,
+    p: int,
     material_base: int,
     q: wp.vec3,
     dq: wp.vec3,
     inv_dt: float,
 ):
-    """The springs of grid particle ``local``, in the order of the rows ``ModelBuilder`` would build: first
-    those where it is the spring's first particle, then the second, each by kind (see ``grid_springs``)."""
-    nx = adjacency.grid_nx
-    ny = adjacency.grid_ny
-    i = local % nx
-    j = local // nx
-    p = base + local
+    """The springs of grid particle (i, j) of an ``nx`` x ``ny`` grid stored row by row, its state at element
+    ``p``, in the order of the rows ``ModelBuilder`` would build: first those where it is the spring's first
+    particle, then the second, each by kind (see ``grid_springs``). The grid is the world's cloth, or a
+    rectangle of it (``kernels/block.py``), whose edges then act as the cloth's edges."""
     r = adjacency.grid_rest
     m = adjacency.grid_material
     ke_s, kd_s, ke_h, kd_h, ke_b, kd_b = grid_materials(material_ke, material_kd, m, material_base)
@@ -149,10 +149,12 @@ def gather_spring_force(
     inv_dt: float,
 ):
     f = wp.vec3(0.0)
-    if adjacency.grid_nx > 0:
+    nx = adjacency.grid_nx
+    if nx > 0:
         f = grid_spring_force(
-            adjacency, material_ke, material_kd, q_in, dq_in, local, base, material_base, q, dq, inv_dt
-        )
+            adjacency, material_ke, material_kd, q_in, dq_in, local % nx, local // nx, nx, adjacency.grid_ny,
+            base + local, material_base, q, dq, inv_dt,
+        )  # fmt: skip
     else:
         for k in range(adjacency.offsets[local], adjacency.offsets[local + 1]):
             j = base + adjacency.neighbor[k]
@@ -172,7 +174,19 @@ def advance_particle(q: wp.vec3, dq: wp.vec3, f: wp.vec3, w: float, gravity: wp.
 
 
 @wp.func
-def gather_substep(
+def advance_and_collide(q: wp.vec3, dq: wp.vec3, f: wp.vec3, w: float, gravity: wp.vec3, drag: float,
+                        colliders: Colliders, radius: float, world: int, alpha: float, frame_dt: float,
+                        dt: float):  # fmt: skip
+    """Integrates a free particle under its gathered force ``f``, then resolves its collisions."""
+    q, dq = advance_particle(q, dq, f, w, gravity, drag, dt)
+    # Tested here, not inside: passing the collider struct to a function per particle is a copy.
+    if colliders.spheres_per_world + colliders.planes_per_world > 0:
+        q, dq = resolve_collisions(colliders, q, dq, radius, world, alpha, frame_dt, dt)
+    return q, dq
+
+
+@wp.func
+def gather_particle(
     adjacency: Adjacency,
     material_ke: wp.array[float],
     material_kd: wp.array[float],
@@ -184,35 +198,30 @@ def gather_substep(
     tid: int,
     local: int,
     world: int,
-    particles_per_world: int,
+    state_base: int,
     materials_per_world: int,
     q_in: wp.array[wp.vec3],
     dq_in: wp.array[wp.vec3],
     alpha: float,
     frame_dt: float,
     dt: float,
-    q_out: wp.array[wp.vec3],
-    dq_out: wp.array[wp.vec3],
 ):
-    """One substep of particle ``tid`` (index ``local`` in ``world``): gather, integrate, collide."""
-    q = q_in[tid]
+    """Position and velocity after one substep of particle ``tid`` (index ``local`` in ``world``): gather,
+    integrate, collide. Its state is element ``state_base + local`` of the state arrays: ``tid`` where they
+    hold every world, ``local`` where they hold one (the shared memory of ``kernels/block.py``)."""
+    s = state_base + local
+    q = q_in[s]
+    dq = wp.vec3(0.0)
     w = particle_inv_mass[tid]
-    if w == 0.0:
-        q_out[tid] = q
-        dq_out[tid] = wp.vec3(0.0)
-    else:
-        dq = dq_in[tid]
-        base = world * particles_per_world
+    if w != 0.0:
+        dq = dq_in[s]
         f = gather_spring_force(
-            adjacency, material_ke, material_kd, q_in, dq_in, local, base, world * materials_per_world, q, dq, 1.0 / dt
-        )
-        q, dq = advance_particle(q, dq, f, w, gravity, drag, dt)
-        # Tested here, not inside: passing the collider struct to a function per particle is a copy.
-        if colliders.spheres_per_world + colliders.planes_per_world > 0:
-            q, dq = resolve_collisions(colliders, q, dq, particle_radius[tid], world, alpha, frame_dt, dt)
-        q_out[tid] = q
-        dq_out[tid] = dq
-    return 0
+            adjacency, material_ke, material_kd, q_in, dq_in, local, state_base, world * materials_per_world, q, dq,
+            1.0 / dt,
+        )  # fmt: skip
+        q, dq = advance_and_collide(q, dq, f, w, gravity, drag, colliders, particle_radius[tid], world, alpha,
+                                    frame_dt, dt)  # fmt: skip
+    return q, dq
 
 
 @wp.kernel(grid_stride=False)
@@ -241,11 +250,13 @@ def step_gather(
 ):
     tid = wp.tid()
     world = tid // particles_per_world
-    gather_substep(
+    q, dq = gather_particle(
         adjacency, material_ke, material_kd, particle_inv_mass, particle_radius, world_gravity[world],
-        world_drag[world], colliders, tid, tid - world * particles_per_world, world, particles_per_world,
-        materials_per_world, q_in, dq_in, alpha, frame_dt, dt, q_out, dq_out,
+        world_drag[world], colliders, tid, tid - world * particles_per_world, world, world * particles_per_world,
+        materials_per_world, q_in, dq_in, alpha, frame_dt, dt,
     )  # fmt: skip
+    q_out[tid] = q
+    dq_out[tid] = dq
 
 
 @wp.func
