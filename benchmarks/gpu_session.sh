@@ -18,7 +18,7 @@ if [ "$what" = rerun ]; then
   timeout 120 python3 -m benchmarks.run --device cuda --cases render,single-32,single-64,single-128,export-off-256,export-256 \
     --json "$out/bench_cuda_rerun.jsonl" 2>&1 | tee "$out/bench_cuda_rerun.log"
 fi
-timeout 120 python3 -m pytest -q -p no:cacheprovider -k cuda tests/physics tests/test_stability.py tests/test_batch.py \
+timeout 150 python3 -m pytest -q -p no:cacheprovider -k cuda tests/physics tests/test_stability.py tests/test_batch.py \
   2>&1 | tee "$out/pytest_cuda.log" | tail -25
 # Determinism on CUDA: the same scene in two processes must write byte-identical files.
 tmp=$(mktemp -d)
@@ -26,8 +26,12 @@ printf '[simulation]\nframes = 30\ndeterministic = true\n[[cloth]]\nname = "c"\n
 for k in 1 2; do timeout 30 python3 -m cloth_warp run "$tmp/d.toml" --out "$tmp/run$k.usdc" --device cuda:0 --quiet; done
 cmp "$tmp/run1.usdc" "$tmp/run2.usdc" && echo "cuda determinism: identical bytes" | tee -a "$out/checks.log" \
   || echo "cuda determinism: FILES DIFFER" | tee -a "$out/checks.log"
-# The per-spring atomic path (the reference's design) and the plain gather path where auto picks another.
+# Every method where auto picks another: the per-spring atomic path (the reference's design), one gather
+# launch a substep, and tiles, so the README's choice of method per size rests on measurements.
 timeout 60 python3 -m benchmarks.run --device cuda --method atomic --cases single-128,single-1024,batch-4096x32 \
   --rounds 3 --json "$out/bench_cuda_atomic.jsonl" 2>&1 | tee -a "$out/checks.log"
-timeout 40 python3 -m benchmarks.run --device cuda --method gather --cases single-32,batch-4096x32 \
+timeout 90 python3 -m benchmarks.run --device cuda --method gather \
+  --cases single-32,single-64,single-128,single-256,single-512,single-1024,batch-4096x32,batch-256x128,collide-256x128 \
   --rounds 3 --json "$out/bench_cuda_gather.jsonl" 2>&1 | tee -a "$out/checks.log"
+timeout 60 python3 -m benchmarks.run --device cuda --method tile --cases single-64,single-512,single-1024,collide-1024 \
+  --rounds 3 --json "$out/bench_cuda_tile.jsonl" 2>&1 | tee -a "$out/checks.log"

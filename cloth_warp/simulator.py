@@ -25,6 +25,9 @@ from .model import Model
 from .scene import Scene, Sphere
 
 _NO_BAD = np.iinfo(np.int32).max
+# Largest grid world (particles) for which "auto" picks the tile method over one gather launch a substep on
+# CUDA: where launches, not arithmetic, bound a frame (benchmarks/README.md).
+TILE_AUTO_MAX = 0
 
 
 def resolve_device(name: str | None = "auto"):
@@ -67,11 +70,14 @@ class Simulator:
         method: how a substep is computed: ``"atomic"`` (per-spring forces with atomics, then integration
             and collisions: three launches a substep, the reference design), ``"gather"`` (one fused launch
             a substep, deterministic), ``"block"`` (CUDA, worlds of at most 1024 particles: a whole frame in
-            one launch), ``"serial"`` (CPU: a whole frame in one launch), or ``"auto"``: ``block`` or
-            ``gather`` on CUDA, ``serial`` on the CPU. All compute the same forces.
+            one launch), ``"tile"`` (CUDA, worlds that are one grid cloth: four substeps a launch, tiles with
+            a halo in shared memory), ``"serial"`` (CPU: a whole frame in one launch), or ``"auto"``: on
+            CUDA ``block`` where a world fits a block, ``tile`` for a grid cloth of up to
+            ``TILE_AUTO_MAX`` particles a world, else ``gather``; ``serial`` on the CPU. All compute the same
+            forces.
     """
 
-    METHODS = ("auto", "atomic", "gather", "block", "serial")
+    METHODS = ("auto", "atomic", "gather", "block", "tile", "serial")
 
     def __init__(
         self,
@@ -96,7 +102,7 @@ class Simulator:
         self.method = self._pick_method(method)
         if deterministic and self.method == "atomic":
             raise SceneError("method", "'atomic' sums forces in thread order and is not deterministic; use another")
-        if self.method in ("gather", "block"):
+        if self.method in ("gather", "block", "tile"):
             _ = model.adjacency  # built now: it must not be first touched inside a graph capture
         elif self.method == "serial":
             _ = model.grid_adjacency
@@ -139,16 +145,25 @@ class Simulator:
 
         if method not in self.METHODS:
             raise SceneError("method", f"must be one of {', '.join(self.METHODS)}, got {method!r}")
-        fits = self.model.particles_per_world <= MAX_BLOCK
+        n = self.model.particles_per_world
+        fits = n <= MAX_BLOCK
         if method == "auto":
-            if self.device.is_cuda:
-                return "block" if fits else "gather"
-            return "serial"
+            if not self.device.is_cuda:
+                return "serial"
+            if fits:
+                return "block"
+            return "tile" if n <= TILE_AUTO_MAX and self.model.adjacency_is_grid else "gather"
         if method == "block" and not (self.device.is_cuda and fits):
             raise SceneError(
                 "method",
                 f"'block' needs a CUDA device and at most {MAX_BLOCK} particles a world "
-                f"(device {self.device}, {self.model.particles_per_world} particles)",
+                f"(device {self.device}, {n} particles)",
+            )
+        if method == "tile" and not (self.device.is_cuda and self.model.adjacency_is_grid):
+            raise SceneError(
+                "method",
+                f"'tile' needs a CUDA device and worlds that are one grid cloth with uniform springs "
+                f"(device {self.device}, grid layout: {self.device.is_cuda and self.model.adjacency_is_grid})",
             )
         if method == "serial" and self.device.is_cuda:
             raise SceneError("method", "'serial' runs on the CPU device only")
@@ -229,6 +244,13 @@ class Simulator:
         m, c, dt, n = self.model, self.control, self.dt, self.substeps
         if self.method in ("block", "serial"):
             self._launch_frame()
+        elif self.method == "tile":
+            from .kernels.tiles import TILE_SUBSTEPS, launch_tiles
+
+            for k in range(0, n, TILE_SUBSTEPS):
+                s_in, s_out = self.states[self.cur], self.states[1 - self.cur]
+                launch_tiles(m, c, s_in, s_out, k, min(TILE_SUBSTEPS, n - k), n, self.frame_dt, dt)
+                self.cur = 1 - self.cur
         else:
             for k in range(n):
                 s_in, s_out = self.states[self.cur], self.states[1 - self.cur]
@@ -254,11 +276,17 @@ class Simulator:
         while a module compiles (seconds, once per machine) Python cannot act on Ctrl-C: interrupted then, the
         run stops when the compile ends, with nothing written yet.
         """
-        from .kernels import block, collide, fused, integrate, springs
+        from .kernels import block, collide, fused, integrate, springs, tiles
 
-        modules = {"atomic": [springs, collide], "gather": [fused], "block": [block], "serial": [fused]}
+        modules = {
+            "atomic": [springs, collide],
+            "gather": [fused],
+            "block": [block],
+            "tile": [tiles],
+            "serial": [fused],
+        }
         for module in modules[self.method] + [integrate]:  # integrate: the bad-state check of every frame
-            dim = self._block_threads() if module is block else None
+            dim = {block: self._block_threads(), tiles: block.BLOCK_THREADS}.get(module)
             wp.load_module(module, device=self.device, block_dim=dim)
 
     def _launch_frame(self):

@@ -1,8 +1,9 @@
 """Every kernel module compiles for an H100/H200 (sm_90) with NVRTC, which warp-lang ships, so CUDA-only
-code (kernels/block.py) is compiled on every CI run, GPU or not. The block kernel must also fit its
-thread block: 512 threads of at most 128 registers each fill an SM's 64K registers; more registers per
-thread and its launch fails with CUDA error 701 (too many resources requested), as a 1024-thread version
-once did on an H100."""
+code (kernels/block.py, kernels/tiles.py) is compiled on every CI run, GPU or not. The block and tile
+kernels must also fit their thread block: 512 threads of at most 128 registers each fill an SM's 64K
+registers; more registers per thread and its launch fails with CUDA error 701 (too many resources
+requested), as a 1024-thread version once did on an H100. Their ``launch_bounds`` make the compiler keep
+to that; the test checks it did."""
 
 import glob
 import struct
@@ -10,7 +11,7 @@ import struct
 import pytest
 import warp as wp
 
-MODULES = ("block", "fused", "springs", "integrate", "collide", "render", "linalg")
+MODULES = ("block", "tiles", "fused", "springs", "integrate", "collide", "render", "linalg")
 
 
 def _nvrtc_archs():
@@ -53,21 +54,24 @@ def register_counts(cubin: str) -> dict:
 def test_kernels_compile_for_cuda_and_the_block_kernel_fits(tmp_path):
     import importlib
 
-    from cloth_warp.kernels import block
+    from cloth_warp.kernels import block, tiles
 
-    options = block.simulate_frame_block.module.options
-    saved = options.get("block_dim")
-    options["block_dim"] = block.BLOCK_THREADS  # as the simulator launches it
+    saved = []
+    for module in (block.simulate_frame_block.module, tiles.simulate_tiles.module):
+        saved.append((module.options, module.options.get("block_dim")))
+        module.options["block_dim"] = block.BLOCK_THREADS  # as the simulator launches them
     try:
         for name in MODULES:
             wp.compile_aot_module(importlib.import_module(f"cloth_warp.kernels.{name}"), arch=90,
                                   module_dir=str(tmp_path), use_ptx=False)  # fmt: skip
     finally:
-        options["block_dim"] = saved
+        for options, value in saved:
+            options["block_dim"] = value
     counts = {}
     for cubin in glob.glob(str(tmp_path / "*.cubin")):
         counts.update(register_counts(cubin))
-    frame = [v for k, v in counts.items() if k.startswith("simulate_frame_block")]
-    assert len(frame) == 1, sorted(counts)
-    assert 0 < frame[0] <= 65536 // block.BLOCK_THREADS, frame[0]
+    for kernel in ("simulate_frame_block", "simulate_tiles"):
+        regs = [v for k, v in counts.items() if k.startswith(kernel)]
+        assert len(regs) == 1, sorted(counts)
+        assert 0 < regs[0] <= 65536 // block.BLOCK_THREADS, (kernel, regs[0])
     assert any(k.startswith("step_gather") for k in counts)
