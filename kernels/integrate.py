@@ -77,6 +77,14 @@ def launch_integrate(model, control, state_in, state_out, dt: float):
 RUNAWAY_SPEED = 1.0e4
 
 
+@wp.func
+def bad_particle(q: wp.vec3, dq: wp.vec3, max_dq: float):
+    """Whether a particle's state is non-finite or runs away (moves more than ``max_dq`` a substep)."""
+    s = q[0] + q[1] + q[2] + dq[0] + dq[1] + dq[2]
+    # A NaN fails every comparison, so "not (x <= max)" catches NaN and Inf alike.
+    return not (wp.abs(s - s) <= 0.0) or not (wp.length(dq) <= max_dq)
+
+
 @wp.kernel(grid_stride=False)
 def find_bad_particle(
     # State in:
@@ -88,11 +96,7 @@ def find_bad_particle(
 ):
     """Records in ``first_bad[0]`` the lowest index of a particle that is non-finite or runs away."""
     tid = wp.tid()
-    q = particle_q[tid]
-    dq = particle_dq[tid]
-    s = q[0] + q[1] + q[2] + dq[0] + dq[1] + dq[2]
-    # A NaN fails every comparison, so "not (x <= max)" catches NaN and Inf alike.
-    if not (wp.abs(s - s) <= 0.0) or not (wp.length(dq) <= max_dq):
+    if bad_particle(particle_q[tid], particle_dq[tid], max_dq):
         wp.atomic_min(first_bad, 0, tid)
 
 

@@ -11,7 +11,7 @@ import struct
 import pytest
 import warp as wp
 
-MODULES = ("block", "tiles", "fused", "springs", "integrate", "collide", "render", "linalg")
+MODULES = ("block", "tiles", "persistent", "fused", "springs", "integrate", "collide", "render", "linalg")
 
 
 def _nvrtc_archs():
@@ -54,12 +54,17 @@ def register_counts(cubin: str) -> dict:
 def test_kernels_compile_for_cuda_and_the_block_kernel_fits(tmp_path):
     import importlib
 
-    from cloth_warp.kernels import block, tiles
+    from cloth_warp.kernels import block, persistent, tiles
 
     saved = []
-    for module in (block.simulate_frame_block.module, tiles.simulate_tiles.module):
-        saved.append((module.options, module.options.get("block_dim")))
-        module.options["block_dim"] = block.BLOCK_THREADS  # as the simulator launches them
+    launches = [
+        (block.simulate_frame_block, block.BLOCK_THREADS),
+        (tiles.simulate_tiles, block.BLOCK_THREADS),
+        (persistent.simulate_frame_persistent, persistent.PERSISTENT_THREADS),
+    ]
+    for kernel, threads in launches:
+        saved.append((kernel.module.options, kernel.module.options.get("block_dim")))
+        kernel.module.options["block_dim"] = threads  # as the simulator launches them
     try:
         for name in MODULES:
             wp.compile_aot_module(importlib.import_module(f"cloth_warp.kernels.{name}"), arch=90,
@@ -70,8 +75,9 @@ def test_kernels_compile_for_cuda_and_the_block_kernel_fits(tmp_path):
     counts = {}
     for cubin in glob.glob(str(tmp_path / "*.cubin")):
         counts.update(register_counts(cubin))
-    for kernel in ("simulate_frame_block", "simulate_tiles"):
-        regs = [v for k, v in counts.items() if k.startswith(kernel)]
+    for kernel, threads in launches:
+        regs = [v for k, v in counts.items() if k.startswith(kernel.key)]
         assert len(regs) == 1, sorted(counts)
-        assert 0 < regs[0] <= 65536 // block.BLOCK_THREADS, (kernel, regs[0])
+        # The persistent kernel needs one whole block resident on every SM it uses (its grid barrier).
+        assert 0 < regs[0] <= 65536 // threads, (kernel.key, regs[0])
     assert any(k.startswith("step_gather") for k in counts)

@@ -3,6 +3,7 @@ block (CUDA)."""
 
 import numpy as np
 import pytest
+import warp as wp
 from cloth_warp.kernels.springs import launch_eval_springs
 from helpers import grid_cloth, model_of
 
@@ -151,7 +152,39 @@ def test_tile_matches_gather(device, resolution, remainder):
     np.testing.assert_allclose(q_tile, q_gather, rtol=0, atol=1e-6)
 
 
+@pytest.mark.parametrize("resolution, worlds, remainder", [((32, 32), 1, 0), ((24, 24), 3, 3), ((70, 37), 2, 1)])
+def test_persistent_matches_gather(device, resolution, worlds, remainder):
+    """The persistent method (a frame in one launch, one particle a thread, blocks meeting at a grid barrier
+    between substeps) gives the motion of one launch a substep, for one block, several, and several
+    worlds; both parities. The same per-particle function runs on the same inputs; 1e-6 m allows for the
+    compiler fusing multiply-adds differently in the two kernels. Its own bad-state check is tested in
+    test_stability.py."""
+    if not device.startswith("cuda"):
+        pytest.skip("the persistent method is CUDA only")
+
+    def run(method):
+        cloth = grid_cloth(resolution=resolution, size=(1.0, 0.9), pin="top-corners", center=(0.0, 0.8, 0.0))
+        spheres = [Sphere(center=(0.0, 0.4, 0.0), radius=0.3)]
+        model = model_of([cloth], device, spheres=spheres, planes=[Plane()], worlds=worlds)
+        sim = Simulator(model, fps=60.0, substeps=_stable_substeps(model, remainder), method=method)
+        sim.step(12)
+        return sim.positions()
+
+    q_persistent, q_gather = run("persistent"), run("gather")
+    assert np.abs(q_gather[0] - q_gather[0, 0]).max() > 0.1  # it moved and deformed
+    np.testing.assert_allclose(q_persistent, q_gather, rtol=0, atol=1e-6)
+
+
 def test_tile_method_is_checked(device):
     model = model_of([grid_cloth(4, name="a"), grid_cloth(4, name="b", center=(0, 2, 0))], device)
     with pytest.raises(SceneError, match="'tile' needs a CUDA device and worlds that are one grid cloth"):
         Simulator(model, method="tile")
+    if device == "cpu":
+        with pytest.raises(SceneError, match="'persistent' needs a CUDA device"):
+            Simulator(model, method="persistent")
+    else:
+        big = model_of([grid_cloth(4)], device, worlds=wp.get_device(device).sm_count * 16 + 1)
+        with pytest.raises(SceneError, match="at most 256 particles an SM"):
+            Simulator(big, method="persistent")
+        assert Simulator(big).method == "gather"
+        assert Simulator(model).method == "persistent"
