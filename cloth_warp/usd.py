@@ -28,6 +28,28 @@ def _extent(points: np.ndarray) -> np.ndarray:
     return np.stack([points.min(0), points.max(0)]).astype(np.float32)
 
 
+def vec3f_array(points: np.ndarray):
+    """A ``Vt.Vec3fArray`` holding a copy of ``points`` (n, 3).
+
+    ``Vt.Vec3fArray.FromNumpy`` converts element by element: 1.15 ms for 65k points (0.7 GB/s), the bulk of
+    a frame's export at 256^2. A new array is allocated by USD instead and the points are copied into it
+    with one memmove (0.07 ms): the array is ours alone until it is returned, so writing its buffer does
+    not break USD's copy-on-write sharing. Where that buffer is not exposed as expected, FromNumpy is used.
+    """
+    import ctypes
+
+    from pxr import Vt
+
+    src = np.ascontiguousarray(points, dtype=np.float32)
+    out = Vt.Vec3fArray(len(src))
+    view = np.asarray(out)
+    if view.shape != src.shape or view.dtype != np.float32 or not view.flags["C_CONTIGUOUS"]:
+        return Vt.Vec3fArray.FromNumpy(src)
+    if src.size:
+        ctypes.memmove(view.__array_interface__["data"][0], src.ctypes.data, src.nbytes)
+    return out
+
+
 def _prim_name(name: str) -> str:
     return name if name[0].isalpha() or name[0] == "_" else "_" + name
 
@@ -228,7 +250,7 @@ class UsdWriter:
     def write_frame(self, time_code: int, positions: np.ndarray, sphere_centers=None):
         """Adds one time sample: ``positions`` of shape (particle_count, 3); ``sphere_centers``, one list of
         centres per world, defaults to the spheres' keyframed paths."""
-        from pxr import Gf, UsdGeom, Vt
+        from pxr import Gf, UsdGeom
 
         if self._closed:
             raise RuntimeError("the USD writer is closed")
@@ -244,7 +266,7 @@ class UsdWriter:
         meshes, spheres = self._attrs
         for w, c, points, extent in meshes:
             part = q[w, c.particle_start : c.particle_start + c.particle_count]
-            pts = Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(part))
+            pts = vec3f_array(part)
             points.Set(pts, time_code)
             # USD's own extent of the points (numpy's min over axis 0 of (n, 3) took 4 ms at 256^2, this 0.1).
             extent.Set(UsdGeom.PointBased.ComputeExtent(pts), time_code)

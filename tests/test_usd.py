@@ -93,3 +93,22 @@ def test_batch_copies_are_laid_out_by_spacing(tmp_path):
         assert prim.IsA(UsdGeom.Mesh)
         world = UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(2).ExtractTranslation()
         assert world[0] == pytest.approx(5.0 * w)
+
+
+def test_vec3f_array_copies_points_exactly():
+    """The memmove path of the exporter (not USD's element-wise FromNumpy) gives the same array, owns its
+    data (a later array does not change an earlier one), and takes strided and empty input."""
+    from pxr import Vt
+
+    from cloth_warp.usd import vec3f_array
+
+    rng = np.random.default_rng(0)
+    a = rng.normal(size=(1000, 3)).astype(np.float32)
+    first = vec3f_array(a)
+    assert isinstance(first, Vt.Vec3fArray) and len(first) == 1000
+    np.testing.assert_array_equal(np.asarray(first), np.asarray(Vt.Vec3fArray.FromNumpy(a)))
+    second = vec3f_array(a[::-1] * 2.0)
+    np.testing.assert_array_equal(np.asarray(first), a)
+    np.testing.assert_array_equal(np.asarray(second), a[::-1] * 2.0)
+    np.testing.assert_array_equal(np.asarray(vec3f_array(a[::2])), a[::2])
+    assert len(vec3f_array(np.zeros((0, 3), np.float32))) == 0
