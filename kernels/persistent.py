@@ -42,8 +42,10 @@ if (threadIdx.x == 0) {{
         __threadfence();
         atomicAdd(barrier.data + 1, 1);
     }} else {{
+        // After one timeout every later barrier of the launch returns at once: the frame is lost anyway.
+        volatile int* bad = first_bad.data;
         const long long start = clock64();
-        while (*generation == seen) {{
+        while (*generation == seen && *bad != {BARRIER_TIMEOUT}) {{
             if (clock64() - start > 4000000000LL) {{
                 atomicMin(first_bad.data, {BARRIER_TIMEOUT});
                 break;
