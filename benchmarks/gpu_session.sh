@@ -2,8 +2,8 @@
 # On the GPU machine, after Warp is staged (see ../shared/gpu). Usage:
 #   bash benchmarks/gpu_session.sh OUT_DIR bench   # the full benchmark
 #   bash benchmarks/gpu_session.sh OUT_DIR checks  # CUDA tests, determinism, per-method comparisons
-#   bash benchmarks/gpu_session.sh OUT_DIR all     # CUDA tests, determinism, the full benchmark, and the
-#                                                  # methods auto does not pick where it picks another
+#   bash benchmarks/gpu_session.sh OUT_DIR all     # CUDA tests, determinism, the full benchmark, and
+#                                                  # gather where auto picks persistent
 # Each step runs under its own time limit, so one slow step cannot lose the others' results.
 set -u
 out=${1:?output folder}
@@ -31,8 +31,6 @@ if [ "$what" = all ]; then
   timeout 200 python3 -m benchmarks.run --device cuda --json "$out/bench_cuda.jsonl" 2>&1 | tee "$out/bench_cuda.log"
   timeout 40 python3 -m benchmarks.run --device cuda --method gather --cases single-32,single-64,single-128,collide-128 \
     --rounds 5 --json "$out/bench_cuda_gather.jsonl" 2>&1 | tee -a "$out/checks.log"
-  timeout 30 python3 -m benchmarks.run --device cuda --method block --cases single-32,batch-4096x32 \
-    --rounds 3 --json "$out/bench_cuda_block.jsonl" 2>&1 | tee -a "$out/checks.log"
   exit 0
 fi
 if [ "$what" = rerun ]; then
@@ -48,11 +46,9 @@ for k in 1 2; do timeout 30 python3 -m cloth_warp run "$tmp/d.toml" --out "$tmp/
 cmp "$tmp/run1.usdc" "$tmp/run2.usdc" && echo "cuda determinism: identical bytes" | tee -a "$out/checks.log" \
   || echo "cuda determinism: FILES DIFFER" | tee -a "$out/checks.log"
 # Every method where auto picks another: the per-spring atomic path (the reference's design), one gather
-# launch a substep, and tiles, so the README's choice of method per size rests on measurements.
+# launch a substep, so the README's choice of method per size rests on measurements.
 timeout 60 python3 -m benchmarks.run --device cuda --method atomic --cases single-128,single-1024,batch-4096x32 \
   --rounds 3 --json "$out/bench_cuda_atomic.jsonl" 2>&1 | tee -a "$out/checks.log"
 timeout 90 python3 -m benchmarks.run --device cuda --method gather \
   --cases single-32,single-64,single-128,single-256,single-512,single-1024,batch-4096x32,batch-256x128,collide-256x128 \
   --rounds 3 --json "$out/bench_cuda_gather.jsonl" 2>&1 | tee -a "$out/checks.log"
-timeout 60 python3 -m benchmarks.run --device cuda --method tile --cases single-64,single-512,single-1024,collide-1024 \
-  --rounds 3 --json "$out/bench_cuda_tile.jsonl" 2>&1 | tee -a "$out/checks.log"

@@ -67,15 +67,13 @@ class Simulator:
             stability analysis, so the substeps follow the stiffest copy.
         method: how a substep is computed: ``"atomic"`` (per-spring forces with atomics, then integration
             and collisions: three launches a substep, the reference design), ``"gather"`` (one fused launch
-            a substep, deterministic), ``"block"`` (CUDA, worlds of at most 1024 particles: a whole frame in
-            one launch), ``"tile"`` (CUDA, worlds that are one grid cloth: four substeps a launch, tiles with
-            a halo in shared memory), ``"persistent"`` (CUDA, at most 256 particles an SM in all worlds: a
+            a substep, deterministic), ``"persistent"`` (CUDA, at most 256 particles an SM in all worlds: a
             whole frame in one launch, blocks meeting at a grid barrier between substeps), ``"serial"`` (CPU:
             a whole frame in one launch), or ``"auto"``: on CUDA ``persistent`` where it fits, else
             ``gather``; ``serial`` on the CPU. All compute the same forces.
     """
 
-    METHODS = ("auto", "atomic", "gather", "block", "tile", "persistent", "serial")
+    METHODS = ("auto", "atomic", "gather", "persistent", "serial")
 
     def __init__(
         self,
@@ -101,7 +99,7 @@ class Simulator:
         if deterministic and self.method == "atomic":
             raise SceneError("method", "'atomic' sums forces in thread order and is not deterministic; use another")
         self._barrier = wp.zeros(2, dtype=int, device=self.device)  # the persistent method's grid barrier
-        if self.method in ("gather", "block", "tile", "persistent"):
+        if self.method in ("gather", "persistent"):
             _ = model.adjacency  # built now: it must not be first touched inside a graph capture
         elif self.method == "serial":
             _ = model.grid_adjacency
@@ -140,12 +138,8 @@ class Simulator:
         self.states[0].set_velocity(model.initial_velocity, self.dt)
 
     def _pick_method(self, method: str) -> str:
-        from .kernels.block import MAX_BLOCK
-
         if method not in self.METHODS:
             raise SceneError("method", f"must be one of {', '.join(self.METHODS)}, got {method!r}")
-        n = self.model.particles_per_world
-        fits = n <= MAX_BLOCK
         persistent_max = self.device.sm_count * PERSISTENT_THREADS if self.device.is_cuda else 0
         if method == "auto":
             if not self.device.is_cuda:
@@ -156,18 +150,6 @@ class Simulator:
                 "method",
                 f"'persistent' needs a CUDA device and at most {PERSISTENT_THREADS} particles an SM in all "
                 f"worlds together (device {self.device}, {self.model.particle_count} particles)",
-            )
-        if method == "block" and not (self.device.is_cuda and fits):
-            raise SceneError(
-                "method",
-                f"'block' needs a CUDA device and at most {MAX_BLOCK} particles a world "
-                f"(device {self.device}, {n} particles)",
-            )
-        if method == "tile" and not (self.device.is_cuda and self.model.adjacency_is_grid):
-            raise SceneError(
-                "method",
-                f"'tile' needs a CUDA device and worlds that are one grid cloth with uniform springs "
-                f"(device {self.device}, grid layout: {self.device.is_cuda and self.model.adjacency_is_grid})",
             )
         if method == "serial" and self.device.is_cuda:
             raise SceneError("method", "'serial' runs on the CPU device only")
@@ -249,15 +231,8 @@ class Simulator:
         if self.method == "persistent":
             self._launch_persistent()
             return  # the kernel checks the frame's last state itself
-        if self.method in ("block", "serial"):
+        if self.method == "serial":
             self._launch_frame()
-        elif self.method == "tile":
-            from .kernels.tiles import TILE_SUBSTEPS, launch_tiles
-
-            for k in range(0, n, TILE_SUBSTEPS):
-                s_in, s_out = self.states[self.cur], self.states[1 - self.cur]
-                launch_tiles(m, c, s_in, s_out, k, min(TILE_SUBSTEPS, n - k), n, self.frame_dt, dt)
-                self.cur = 1 - self.cur
         else:
             for k in range(n):
                 s_in, s_out = self.states[self.cur], self.states[1 - self.cur]
@@ -270,12 +245,6 @@ class Simulator:
                 self.cur = 1 - self.cur
         launch_find_bad_particle(m, self.states[self.cur], dt, self._first_bad)
 
-    def _block_threads(self) -> int:
-        """Threads a block for the ``block`` method: the world's particles rounded up to whole warps."""
-        from .kernels.block import BLOCK_THREADS
-
-        return min(BLOCK_THREADS, max(32, -(-self.model.particles_per_world // 32) * 32))
-
     def load_kernels(self):
         """Compiles (or loads from Warp's cache) every kernel module a frame launches with this method.
 
@@ -283,22 +252,11 @@ class Simulator:
         while a module compiles (seconds, once per machine) Python cannot act on Ctrl-C: interrupted then, the
         run stops when the compile ends, with nothing written yet.
         """
-        from .kernels import block, collide, fused, integrate, persistent, springs, tiles
+        from .kernels import collide, fused, integrate, persistent, springs
 
-        modules = {
-            "atomic": [springs, collide],
-            "gather": [fused],
-            "block": [block],
-            "tile": [tiles],
-            "persistent": [persistent],
-            "serial": [fused],
-        }
+        modules = {"atomic": [springs, collide], "gather": [fused], "persistent": [persistent], "serial": [fused]}
         for module in modules[self.method] + [integrate]:  # integrate: the bad-state check of every frame
-            dim = {
-                block: self._block_threads(),
-                tiles: block.BLOCK_THREADS,
-                persistent: persistent.PERSISTENT_THREADS,
-            }.get(module)
+            dim = persistent.PERSISTENT_THREADS if module is persistent else None
             wp.load_module(module, device=self.device, block_dim=dim)
 
     def _launch_persistent(self):
@@ -322,37 +280,21 @@ class Simulator:
             self.cur = 1 - self.cur
 
     def _launch_frame(self):
-        """All substeps of a frame in one launch; the states alternate exactly as one launch a substep."""
+        """All substeps of a frame in one launch on the CPU; the states alternate as one launch a substep."""
         m, c, n = self.model, self.control, self.substeps
         a, b = self.states[self.cur], self.states[1 - self.cur]
-        if self.method == "block":
-            from .kernels.block import simulate_frame_block
-
-            block = self._block_threads()
-            wp.launch(
-                simulate_frame_block,
-                dim=m.world_count * block,
-                block_dim=block,
-                inputs=[
-                    m.adjacency, m.material_ke, m.material_kd, m.particle_inv_mass, m.particle_radius,
-                    m.particles_per_world, m.materials_per_world, block, c.world_gravity, c.world_drag,
-                    c.colliders, n, self.frame_dt, a.particle_q, a.particle_dq, b.particle_q, b.particle_dq,
-                ],
-                device=self.device,
-            )  # fmt: skip
-        else:
-            wp.launch(
-                simulate_frame_serial,
-                dim=1,
-                inputs=[
-                    m.grid_adjacency, m.material_ke, m.material_kd, m.particles_per_world, m.materials_per_world,
-                    m.spring_indices, m.spring_rest_length, m.spring_ke, m.spring_kd, m.particle_inv_mass,
-                    m.particle_radius, m.particle_world, c.world_gravity, c.world_drag,
-                    c.colliders, n, self.frame_dt, a.particle_q, a.particle_dq, b.particle_q, b.particle_dq,
-                    a.particle_f,
-                ],
-                device=self.device,
-            )  # fmt: skip
+        wp.launch(
+            simulate_frame_serial,
+            dim=1,
+            inputs=[
+                m.grid_adjacency, m.material_ke, m.material_kd, m.particles_per_world, m.materials_per_world,
+                m.spring_indices, m.spring_rest_length, m.spring_ke, m.spring_kd, m.particle_inv_mass,
+                m.particle_radius, m.particle_world, c.world_gravity, c.world_drag,
+                c.colliders, n, self.frame_dt, a.particle_q, a.particle_dq, b.particle_q, b.particle_dq,
+                a.particle_f,
+            ],
+            device=self.device,
+        )  # fmt: skip
         if n % 2:
             self.cur = 1 - self.cur
 

@@ -99,8 +99,7 @@ def grid_spring_force(
 ):
     """The springs of grid particle (i, j) of an ``nx`` x ``ny`` grid stored row by row, its state at element
     ``p``, in the order of the rows ``ModelBuilder`` would build: first those where it is the spring's first
-    particle, then the second, each by kind (see ``grid_springs``). The grid is the world's cloth, or a
-    rectangle of it (``kernels/block.py``), whose edges then act as the cloth's edges."""
+    particle, then the second, each by kind (see ``grid_springs``)."""
     r = adjacency.grid_rest
     m = adjacency.grid_material
     ke_s, kd_s, ke_h, kd_h, ke_b, kd_b = grid_materials(material_ke, material_kd, m, material_base)
@@ -207,8 +206,8 @@ def gather_particle(
     dt: float,
 ):
     """Position and velocity after one substep of particle ``tid`` (index ``local`` in ``world``): gather,
-    integrate, collide. Its state is element ``state_base + local`` of the state arrays: ``tid`` where they
-    hold every world, ``local`` where they hold one (the shared memory of ``kernels/block.py``)."""
+    integrate, collide. Its state is element ``state_base + local`` of the state arrays (``state_base``: the
+    world's first particle)."""
     s = state_base + local
     q = q_in[s]
     dq = wp.vec3(0.0)

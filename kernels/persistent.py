@@ -1,11 +1,13 @@
 """A whole frame in one launch on CUDA, spread over several thread blocks that wait for each other.
 
 Small cloths are bound by launches, not arithmetic: one gather launch a substep costs ~7 us on an H100
-whatever the size up to ~64k particles, and a frame-per-block kernel (``kernels/block.py``) leaves all but
-one SM idle. Here every thread owns one particle and runs every substep of the frame; between substeps all
-blocks meet at a grid-wide barrier (an arrival counter and a generation number in global memory, the
-scheme of CUDA's cooperative-groups ``grid.sync()``: fences around the arrival make each substep's writes
-visible to every block before the next substep reads them).
+whatever the size up to ~64k particles. A frame per thread block (one block a world, the state in shared
+memory) was tried and measured slower than gather on an H100 (0.149 against 0.132 ms a frame at 32^2): it
+leaves all but one SM idle, and one SM's arithmetic then bounds the substep. Here every thread owns one
+particle and runs every substep of the frame; between substeps all blocks meet at a grid-wide barrier (an
+arrival counter and a generation number in global memory, the scheme of CUDA's cooperative-groups
+``grid.sync()``: fences around the arrival make each substep's writes visible to every block before the
+next substep reads them).
 
 A grid barrier needs every block resident at once, or the first ones wait forever for blocks that cannot
 start. The simulator launches at most one block of ``PERSISTENT_THREADS`` threads per SM, which always

@@ -19,7 +19,7 @@ def _scene(count=4, vary=None):
 
 
 def _deterministic(device):
-    return ["gather", "block"] if device.startswith("cuda") else ["serial", "gather"]
+    return ["gather", "persistent"] if device.startswith("cuda") else ["serial", "gather"]
 
 
 @pytest.mark.parametrize("method_index", [0, 1])

@@ -1,9 +1,9 @@
 """Every kernel module compiles for an H100/H200 (sm_90) with NVRTC, which warp-lang ships, so CUDA-only
-code (kernels/block.py, kernels/tiles.py) is compiled on every CI run, GPU or not. The block and tile
-kernels must also fit their thread block: 512 threads of at most 128 registers each fill an SM's 64K
-registers; more registers per thread and its launch fails with CUDA error 701 (too many resources
-requested), as a 1024-thread version once did on an H100. Their ``launch_bounds`` make the compiler keep
-to that; the test checks it did."""
+code (kernels/persistent.py) is compiled on every CI run, GPU or not. The persistent kernel must also fit
+its thread block on one SM: 256 threads of at most 255 registers each fit an SM's 64K registers; more
+registers per thread and its launch fails with CUDA error 701 (too many resources requested), as a
+1024-thread block kernel once did on an H100. Its ``launch_bounds`` make the compiler keep to that; the
+test checks it did."""
 
 import glob
 import struct
@@ -11,7 +11,7 @@ import struct
 import pytest
 import warp as wp
 
-MODULES = ("block", "tiles", "persistent", "fused", "springs", "integrate", "collide", "render", "linalg")
+MODULES = ("persistent", "fused", "springs", "integrate", "collide", "render", "linalg")
 
 
 def _nvrtc_archs():
@@ -51,17 +51,13 @@ def register_counts(cubin: str) -> dict:
 
 
 @pytest.mark.skipif(90 not in _nvrtc_archs(), reason="this warp-lang build has no NVRTC for sm_90")
-def test_kernels_compile_for_cuda_and_the_block_kernel_fits(tmp_path):
+def test_kernels_compile_for_cuda_and_the_persistent_kernel_fits(tmp_path):
     import importlib
 
-    from cloth_warp.kernels import block, persistent, tiles
+    from cloth_warp.kernels import persistent
 
     saved = []
-    launches = [
-        (block.simulate_frame_block, block.BLOCK_THREADS),
-        (tiles.simulate_tiles, block.BLOCK_THREADS),
-        (persistent.simulate_frame_persistent, persistent.PERSISTENT_THREADS),
-    ]
+    launches = [(persistent.simulate_frame_persistent, persistent.PERSISTENT_THREADS)]
     for kernel, threads in launches:
         saved.append((kernel.module.options, kernel.module.options.get("block_dim")))
         kernel.module.options["block_dim"] = threads  # as the simulator launches them

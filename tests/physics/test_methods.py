@@ -1,5 +1,5 @@
 """Every way of computing a substep gives the same motion: atomic (reference design), gather, serial (CPU),
-block (CUDA)."""
+persistent (CUDA)."""
 
 import numpy as np
 import pytest
@@ -11,7 +11,7 @@ from cloth_warp import Plane, SceneError, Simulator, Sphere
 
 
 def _methods(device):
-    return ["atomic", "gather"] + (["block"] if device.startswith("cuda") else ["serial"])
+    return ["atomic", "gather"] + (["persistent"] if device.startswith("cuda") else ["serial"])
 
 
 def _run(device, method, frames, collide):
@@ -60,8 +60,8 @@ def test_gather_forces_equal_atomic_forces(device):
 
 def test_method_choice_is_checked():
     model = model_of([grid_cloth(4)], "cpu")
-    with pytest.raises(SceneError, match="'block' needs a CUDA device"):
-        Simulator(model, method="block")
+    with pytest.raises(SceneError, match="'persistent' needs a CUDA device"):
+        Simulator(model, method="persistent")
     with pytest.raises(SceneError, match="method: must be one of"):
         Simulator(model, method="fast")
     assert Simulator(model).method == "serial"
@@ -89,7 +89,7 @@ def test_grid_layout_matches_rows(device, resolution):
     assert grid and not rows
     np.testing.assert_allclose(q_grid, q_rows, rtol=0, atol=1e-6)
     assert np.abs(q_rows[0] - q_rows[0, 0]).max() > 0.1  # it moved and deformed
-    frame_method = "block" if device.startswith("cuda") else "serial"
+    frame_method = "persistent" if device.startswith("cuda") else "serial"
     np.testing.assert_allclose(run(frame_method, "auto")[1], run(frame_method, "rows")[1], rtol=0, atol=1e-5)
     np.testing.assert_allclose(run(frame_method, "auto")[1], q_rows, rtol=0, atol=1e-5)
 
@@ -105,51 +105,6 @@ def _stable_substeps(model, remainder):
     """The fewest substeps at or above the stability estimate's choice that leave ``remainder`` modulo 4."""
     n = Simulator(model, method="gather").substeps
     return n + (remainder - n) % 4
-
-
-@pytest.mark.parametrize("resolution, remainder", [((32, 32), 0), ((24, 24), 3), ((5, 5), 1)])
-def test_block_matches_gather(device, resolution, remainder):
-    """The frame-per-block kernel (state in shared memory, a thread with up to two particles) gives the motion
-    of one launch a substep: with a full block of 1024 particles, one of 576 (second particles on part of
-    the threads), and one smaller than a warp; an odd substep count ends in the other state pair. Both run the
-    same per-particle function on the same inputs; 1e-6 m allows for the compiler fusing multiply-adds
-    differently in the two kernels."""
-    if not device.startswith("cuda"):
-        pytest.skip("the block method is CUDA only")
-
-    def run(method):
-        cloth = grid_cloth(resolution=resolution, size=(0.8, 0.8), pin="top-corners", center=(0.0, 0.8, 0.0))
-        spheres = [Sphere(center=(0.0, 0.4, 0.0), radius=0.3)]
-        model = model_of([cloth], device, spheres=spheres, planes=[Plane()], worlds=3)
-        sim = Simulator(model, fps=60.0, substeps=_stable_substeps(model, remainder), method=method)
-        sim.step(12)
-        return sim.positions()
-
-    q_block, q_gather = run("block"), run("gather")
-    assert np.abs(q_gather[0] - q_gather[0, 0]).max() > 0.1  # it moved and deformed
-    np.testing.assert_allclose(q_block, q_gather, rtol=0, atol=1e-6)
-
-
-@pytest.mark.parametrize("resolution, remainder", [((40, 40), 0), ((70, 37), 3), ((33, 90), 1)])
-def test_tile_matches_gather(device, resolution, remainder):
-    """The tile method (four substeps a launch, 16 x 16 tiles computed with an 8-particle halo in shared
-    memory) gives the motion of one launch a substep: grids that are not whole tiles, not square, and
-    stable substep counts that leave a last launch of 3 and 1 substeps. A kept particle sees the same neighbour
-    states and runs the same functions; 1e-6 m allows for the compiler fusing multiply-adds differently."""
-    if not device.startswith("cuda"):
-        pytest.skip("the tile method is CUDA only")
-
-    def run(method):
-        cloth = grid_cloth(resolution=resolution, size=(1.0, 0.9), pin="top-corners", center=(0.0, 0.8, 0.0))
-        spheres = [Sphere(center=(0.0, 0.4, 0.0), radius=0.3)]
-        model = model_of([cloth], device, spheres=spheres, planes=[Plane()], worlds=2)
-        sim = Simulator(model, fps=60.0, substeps=_stable_substeps(model, remainder), method=method)
-        sim.step(12)
-        return sim.positions()
-
-    q_tile, q_gather = run("tile"), run("gather")
-    assert np.abs(q_gather[0] - q_gather[0, 0]).max() > 0.1  # it moved and deformed
-    np.testing.assert_allclose(q_tile, q_gather, rtol=0, atol=1e-6)
 
 
 @pytest.mark.parametrize("resolution, worlds, remainder", [((32, 32), 1, 0), ((24, 24), 3, 3), ((70, 37), 2, 1)])
@@ -175,16 +130,14 @@ def test_persistent_matches_gather(device, resolution, worlds, remainder):
     np.testing.assert_allclose(q_persistent, q_gather, rtol=0, atol=1e-6)
 
 
-def test_tile_method_is_checked(device):
-    model = model_of([grid_cloth(4, name="a"), grid_cloth(4, name="b", center=(0, 2, 0))], device)
-    with pytest.raises(SceneError, match="'tile' needs a CUDA device and worlds that are one grid cloth"):
-        Simulator(model, method="tile")
+def test_persistent_method_is_checked(device):
+    model = model_of([grid_cloth(4)], device)
     if device == "cpu":
         with pytest.raises(SceneError, match="'persistent' needs a CUDA device"):
             Simulator(model, method="persistent")
-    else:
-        big = model_of([grid_cloth(4)], device, worlds=wp.get_device(device).sm_count * 16 + 1)
-        with pytest.raises(SceneError, match="at most 256 particles an SM"):
-            Simulator(big, method="persistent")
-        assert Simulator(big).method == "gather"
-        assert Simulator(model).method == "persistent"
+        return
+    big = model_of([grid_cloth(4)], device, worlds=wp.get_device(device).sm_count * 16 + 1)
+    with pytest.raises(SceneError, match="at most 256 particles an SM"):
+        Simulator(big, method="persistent")
+    assert Simulator(big).method == "gather"
+    assert Simulator(model).method == "persistent"
