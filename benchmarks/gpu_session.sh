@@ -2,8 +2,6 @@
 # On the GPU machine, after Warp is staged (see ../shared/gpu). Usage:
 #   bash benchmarks/gpu_session.sh OUT_DIR bench   # the full benchmark
 #   bash benchmarks/gpu_session.sh OUT_DIR checks  # CUDA tests, determinism, per-method comparisons
-#   bash benchmarks/gpu_session.sh OUT_DIR all     # CUDA tests, determinism, the full benchmark, and
-#                                                  # gather where auto picks persistent
 # Each step runs under its own time limit, so one slow step cannot lose the others' results.
 set -u
 out=${1:?output folder}
@@ -14,23 +12,6 @@ nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | 
 if [ "$what" = bench ]; then
   # The benchmark first: the tests after it then reuse its compiled kernels.
   timeout 330 python3 -m benchmarks.run --device cuda --json "$out/bench_cuda.jsonl" 2>&1 | tee "$out/bench_cuda.log"
-  exit 0
-fi
-if [ "$what" = all ]; then
-  timeout 150 python3 -m pytest -q -p no:cacheprovider -k cuda tests/physics tests/test_stability.py tests/test_batch.py \
-    2>&1 | tee "$out/pytest_cuda.log" | tail -8
-  tmp=$(mktemp -d)
-  # Determinism of the persistent method (one 64^2 cloth) and of gather (a batch too large for persistent).
-  printf '[simulation]\nframes = 30\ndeterministic = true\n[[cloth]]\nname = "c"\nresolution = [64, 64]\npin = "top-corners"\n[[sphere]]\ncenter = [0.0, 0.5, 0.0]\nradius = 0.3\n[[plane]]\n' > "$tmp/p.toml"
-  printf '[simulation]\nframes = 30\ndeterministic = true\n[[cloth]]\nname = "c"\nresolution = [24, 24]\npin = "top-corners"\n[batch]\ncount = 96\n[[sphere]]\ncenter = [0.0, 0.5, 0.0]\nradius = 0.3\n[[plane]]\n' > "$tmp/g.toml"
-  for s in p g; do
-    for k in 1 2; do timeout 30 python3 -m cloth_warp run "$tmp/$s.toml" --out "$tmp/$s$k.usdc" --device cuda:0 --quiet; done
-    cmp "$tmp/${s}1.usdc" "$tmp/${s}2.usdc" && echo "cuda determinism ($s): identical bytes" | tee -a "$out/checks.log" \
-      || echo "cuda determinism ($s): FILES DIFFER" | tee -a "$out/checks.log"
-  done
-  timeout 200 python3 -m benchmarks.run --device cuda --json "$out/bench_cuda.jsonl" 2>&1 | tee "$out/bench_cuda.log"
-  timeout 40 python3 -m benchmarks.run --device cuda --method gather --cases single-32,single-64,single-128,collide-128 \
-    --rounds 5 --json "$out/bench_cuda_gather.jsonl" 2>&1 | tee -a "$out/checks.log"
   exit 0
 fi
 if [ "$what" = rerun ]; then

@@ -75,10 +75,10 @@ def _our_simulator(device, dim, batch, collisions, method):
 
 
 def _layout(sim) -> str:
-    """How the springs are read: implicit grid, compressed rows (gather, persistent) or a spring list."""
+    """How the springs are read: implicit grid, compressed rows (gather) or a spring list."""
     if sim.method == "serial":
         return "grid" if sim.model.grid_adjacency.grid_nx > 0 else "springs"
-    if sim.method not in ("gather", "persistent"):
+    if sim.method != "gather":
         return "springs"
     return "grid" if sim.model.adjacency_is_grid else "rows"
 
@@ -91,7 +91,7 @@ def _model_bytes(sim) -> int:
     total = 0
     seen = set()
     objects = [sim.model, sim.control, sim.control.colliders, *sim.states]
-    if sim.method in ("gather", "persistent"):
+    if sim.method == "gather":
         objects.append(sim.model.adjacency)
     for obj in objects:
         for value in vars(obj).values() if hasattr(obj, "__dict__") else []:
@@ -103,7 +103,7 @@ def _model_bytes(sim) -> int:
         if id(value) not in seen:
             seen.add(id(value))
             total += value.capacity
-    if sim.method in ("gather", "persistent"):
+    if sim.method == "gather":
         adj = sim.model.adjacency
         total += sum(getattr(adj, f).capacity for f in ("offsets", "neighbor", "rest", "material"))
     return total

@@ -93,7 +93,7 @@ class Model:
         self._world_mass: dict = {}
 
     # The per-spring arrays of every world: only the per-spring kernels read them (the "atomic" method and,
-    # for a world that is not one grid, the "serial" CPU frame). The gather and block methods and the
+    # for a world that is not one grid, the "serial" CPU frame). The gather method and the
     # stability estimate never do, so they are made on first use: a 32^2 copy then takes 88 bytes a
     # particle on the device instead of 225.
 
@@ -310,8 +310,8 @@ class State:
         particle_q: positions [m], shape (particle_count,), vec3.
         particle_dq: displacement over the last substep [m], ``q - q_prev``, shape (particle_count,), vec3.
         particle_f: accumulated spring forces [N], shape (particle_count,), vec3; zeroed by the integrator.
-            Made on first use: only the per-spring kernels accumulate forces (the gather and block
-            methods keep them in registers), which saves 12 bytes a particle a state.
+            Made on first use: only the per-spring kernels accumulate forces (the gather method keeps
+            them in registers), which saves 12 bytes a particle a state.
     """
 
     def __init__(self, model: Model, dt: float = 1.0):

@@ -19,8 +19,7 @@ from .errors import SceneError, SimulationError
 from .kernels import linalg
 from .kernels.collide import launch_collide
 from .kernels.fused import launch_step_gather, simulate_frame_serial
-from .kernels.integrate import RUNAWAY_SPEED, launch_find_bad_particle, launch_integrate
-from .kernels.persistent import BARRIER_TIMEOUT, PERSISTENT_THREADS, simulate_frame_persistent
+from .kernels.integrate import launch_find_bad_particle, launch_integrate
 from .kernels.springs import launch_eval_springs
 from .model import Model
 from .scene import Scene, Sphere
@@ -67,13 +66,11 @@ class Simulator:
             stability analysis, so the substeps follow the stiffest copy.
         method: how a substep is computed: ``"atomic"`` (per-spring forces with atomics, then integration
             and collisions: three launches a substep, the reference design), ``"gather"`` (one fused launch
-            a substep, deterministic), ``"persistent"`` (CUDA, at most 256 particles an SM in all worlds: a
-            whole frame in one launch, blocks meeting at a grid barrier between substeps), ``"serial"`` (CPU:
-            a whole frame in one launch), or ``"auto"``: on CUDA ``persistent`` where it fits, else
-            ``gather``; ``serial`` on the CPU. All compute the same forces.
+            a substep, deterministic), ``"serial"`` (CPU: a whole frame in one launch), or ``"auto"``:
+            ``gather`` on CUDA, ``serial`` on the CPU. All compute the same forces.
     """
 
-    METHODS = ("auto", "atomic", "gather", "persistent", "serial")
+    METHODS = ("auto", "atomic", "gather", "serial")
 
     def __init__(
         self,
@@ -98,8 +95,7 @@ class Simulator:
         self.method = self._pick_method(method)
         if deterministic and self.method == "atomic":
             raise SceneError("method", "'atomic' sums forces in thread order and is not deterministic; use another")
-        self._barrier = wp.zeros(2, dtype=int, device=self.device)  # the persistent method's grid barrier
-        if self.method in ("gather", "persistent"):
+        if self.method == "gather":
             _ = model.adjacency  # built now: it must not be first touched inside a graph capture
         elif self.method == "serial":
             _ = model.grid_adjacency
@@ -140,17 +136,8 @@ class Simulator:
     def _pick_method(self, method: str) -> str:
         if method not in self.METHODS:
             raise SceneError("method", f"must be one of {', '.join(self.METHODS)}, got {method!r}")
-        persistent_max = self.device.sm_count * PERSISTENT_THREADS if self.device.is_cuda else 0
         if method == "auto":
-            if not self.device.is_cuda:
-                return "serial"
-            return "persistent" if self.model.particle_count <= persistent_max else "gather"
-        if method == "persistent" and not (self.device.is_cuda and self.model.particle_count <= persistent_max):
-            raise SceneError(
-                "method",
-                f"'persistent' needs a CUDA device and at most {PERSISTENT_THREADS} particles an SM in all "
-                f"worlds together (device {self.device}, {self.model.particle_count} particles)",
-            )
+            return "gather" if self.device.is_cuda else "serial"
         if method == "serial" and self.device.is_cuda:
             raise SceneError("method", "'serial' runs on the CPU device only")
         return method
@@ -228,9 +215,6 @@ class Simulator:
 
     def _substep_loop(self):
         m, c, dt, n = self.model, self.control, self.dt, self.substeps
-        if self.method == "persistent":
-            self._launch_persistent()
-            return  # the kernel checks the frame's last state itself
         if self.method == "serial":
             self._launch_frame()
         else:
@@ -252,32 +236,11 @@ class Simulator:
         while a module compiles (seconds, once per machine) Python cannot act on Ctrl-C: interrupted then, the
         run stops when the compile ends, with nothing written yet.
         """
-        from .kernels import collide, fused, integrate, persistent, springs
+        from .kernels import collide, fused, integrate, springs
 
-        modules = {"atomic": [springs, collide], "gather": [fused], "persistent": [persistent], "serial": [fused]}
+        modules = {"atomic": [springs, collide], "gather": [fused], "serial": [fused]}
         for module in modules[self.method] + [integrate]:  # integrate: the bad-state check of every frame
-            dim = persistent.PERSISTENT_THREADS if module is persistent else None
-            wp.load_module(module, device=self.device, block_dim=dim)
-
-    def _launch_persistent(self):
-        """All substeps of a frame in one launch of at most one block an SM; states alternate as above."""
-        m, c, n = self.model, self.control, self.substeps
-        a, b = self.states[self.cur], self.states[1 - self.cur]
-        blocks = -(-m.particle_count // PERSISTENT_THREADS)
-        wp.launch(
-            simulate_frame_persistent,
-            dim=blocks * PERSISTENT_THREADS,
-            block_dim=PERSISTENT_THREADS,
-            inputs=[
-                m.adjacency, m.material_ke, m.material_kd, m.particle_inv_mass, m.particle_radius,
-                m.particles_per_world, m.materials_per_world, c.world_gravity, c.world_drag, c.colliders, n,
-                self.frame_dt, self.dt, RUNAWAY_SPEED * self.dt, blocks, self._barrier, a.particle_q,
-                a.particle_dq, b.particle_q, b.particle_dq, self._first_bad,
-            ],
-            device=self.device,
-        )  # fmt: skip
-        if n % 2:
-            self.cur = 1 - self.cur
+            wp.load_module(module, device=self.device)
 
     def _launch_frame(self):
         """All substeps of a frame in one launch on the CPU; the states alternate as one launch a substep."""
@@ -322,11 +285,6 @@ class Simulator:
         bad = int(self._first_bad.numpy()[0])
         if bad == _NO_BAD:
             return
-        if bad == BARRIER_TIMEOUT:
-            raise SimulationError(
-                f"frame {self.frame}: the 'persistent' method's blocks waited more than two seconds for each "
-                "other (another process holding the GPU's SMs?); the frame is not valid. Use method='gather'"
-            )
         m = self.model
         world, local = divmod(bad, m.particles_per_world)
         cloth = next(c for c in m.cloths if c.particle_start <= local < c.particle_start + c.particle_count)

@@ -19,11 +19,14 @@ def _scene(count=4, vary=None):
 
 
 def _deterministic(device):
-    return ["gather", "persistent"] if device.startswith("cuda") else ["serial", "gather"]
+    """The deterministic methods of the device (every one but atomic)."""
+    return ["gather"] if device.startswith("cuda") else ["serial", "gather"]
 
 
 @pytest.mark.parametrize("method_index", [0, 1])
 def test_identical_copies_stay_bitwise_identical(device, method_index):
+    if method_index >= len(_deterministic(device)):
+        pytest.skip(f"{device} has one deterministic method")
     method = _deterministic(device)[method_index]
     sim = Simulator.from_scene(_scene(4), device=device, method=method)
     sim.step(40)
@@ -36,6 +39,8 @@ def test_identical_copies_stay_bitwise_identical(device, method_index):
 
 @pytest.mark.parametrize("method_index", [0, 1])
 def test_changing_one_copy_changes_no_other_by_a_bit(device, method_index):
+    if method_index >= len(_deterministic(device)):
+        pytest.skip(f"{device} has one deterministic method")
     method = _deterministic(device)[method_index]
     base = Simulator.from_scene(_scene(3), device=device, method=method)
     varied = Simulator.from_scene(

@@ -1,9 +1,7 @@
-"""Every kernel module compiles for an H100/H200 (sm_90) with NVRTC, which warp-lang ships, so CUDA-only
-code (kernels/persistent.py) is compiled on every CI run, GPU or not. The persistent kernel must also fit
-its thread block on one SM: 256 threads of at most 255 registers each fit an SM's 64K registers; more
-registers per thread and its launch fails with CUDA error 701 (too many resources requested), as a
-1024-thread block kernel once did on an H100. Its ``launch_bounds`` make the compiler keep to that; the
-test checks it did."""
+"""Every kernel module compiles for an H100/H200 (sm_90) with NVRTC, which warp-lang ships, so the CUDA
+build of every kernel is compiled on every CI run, GPU or not, and the CUDA default kernel's register use
+is checked (a 1024-thread block kernel once failed on an H100 with CUDA error 701, too many resources
+requested)."""
 
 import glob
 import struct
@@ -11,7 +9,7 @@ import struct
 import pytest
 import warp as wp
 
-MODULES = ("persistent", "fused", "springs", "integrate", "collide", "render", "linalg")
+MODULES = ("fused", "springs", "integrate", "collide", "render", "linalg")
 
 
 def _nvrtc_archs():
@@ -51,29 +49,17 @@ def register_counts(cubin: str) -> dict:
 
 
 @pytest.mark.skipif(90 not in _nvrtc_archs(), reason="this warp-lang build has no NVRTC for sm_90")
-def test_kernels_compile_for_cuda_and_the_persistent_kernel_fits(tmp_path):
+def test_kernels_compile_for_cuda(tmp_path):
     import importlib
 
-    from cloth_warp.kernels import persistent
-
-    saved = []
-    launches = [(persistent.simulate_frame_persistent, persistent.PERSISTENT_THREADS)]
-    for kernel, threads in launches:
-        saved.append((kernel.module.options, kernel.module.options.get("block_dim")))
-        kernel.module.options["block_dim"] = threads  # as the simulator launches them
-    try:
-        for name in MODULES:
-            wp.compile_aot_module(importlib.import_module(f"cloth_warp.kernels.{name}"), arch=90,
-                                  module_dir=str(tmp_path), use_ptx=False)  # fmt: skip
-    finally:
-        for options, value in saved:
-            options["block_dim"] = value
+    for name in MODULES:
+        wp.compile_aot_module(importlib.import_module(f"cloth_warp.kernels.{name}"), arch=90,
+                              module_dir=str(tmp_path), use_ptx=False)  # fmt: skip
     counts = {}
     for cubin in glob.glob(str(tmp_path / "*.cubin")):
         counts.update(register_counts(cubin))
-    for kernel, threads in launches:
-        regs = [v for k, v in counts.items() if k.startswith(kernel.key)]
-        assert len(regs) == 1, sorted(counts)
-        # The persistent kernel needs one whole block resident on every SM it uses (its grid barrier).
-        assert 0 < regs[0] <= 65536 // threads, (kernel.key, regs[0])
-    assert any(k.startswith("step_gather") for k in counts)
+    gather = [v for k, v in counts.items() if k.startswith("step_gather")]
+    assert len(gather) == 1, sorted(counts)
+    # The CUDA default kernel keeps to 64 registers a thread: 2048 resident threads an SM (full occupancy on
+    # sm_90), which hides its neighbour loads' latency.
+    assert 0 < gather[0] <= 64, gather[0]

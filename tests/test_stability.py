@@ -75,8 +75,8 @@ def test_explicit_substeps_beyond_limit_are_refused_and_really_explode():
 
 
 def test_every_method_stops_an_explosion(device):
-    """Each method's bad-state check (the persistent kernel does its own) stops a run forced past the limit."""
-    methods = ["atomic", "gather"] + (["persistent"] if device.startswith("cuda") else ["serial"])
+    """Each method's bad-state check stops a run forced past the limit."""
+    methods = ["atomic", "gather"] + ([] if device.startswith("cuda") else ["serial"])
     for method in methods:
         sim = Simulator(model_of([reference_cloth()], device), fps=60.0, substeps=8, allow_unstable=True, method=method)
         with pytest.raises(SimulationError, match=r"frame \d+: cloth 'reference' became non-finite or ran away"):

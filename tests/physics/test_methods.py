@@ -1,9 +1,8 @@
 """Every way of computing a substep gives the same motion: atomic (reference design), gather, serial (CPU),
-persistent (CUDA)."""
+and serial (CPU)."""
 
 import numpy as np
 import pytest
-import warp as wp
 from cloth_warp.kernels.springs import launch_eval_springs
 from helpers import grid_cloth, model_of
 
@@ -11,7 +10,7 @@ from cloth_warp import Plane, SceneError, Simulator, Sphere
 
 
 def _methods(device):
-    return ["atomic", "gather"] + (["persistent"] if device.startswith("cuda") else ["serial"])
+    return ["atomic", "gather"] + ([] if device.startswith("cuda") else ["serial"])
 
 
 def _run(device, method, frames, collide):
@@ -60,8 +59,6 @@ def test_gather_forces_equal_atomic_forces(device):
 
 def test_method_choice_is_checked():
     model = model_of([grid_cloth(4)], "cpu")
-    with pytest.raises(SceneError, match="'persistent' needs a CUDA device"):
-        Simulator(model, method="persistent")
     with pytest.raises(SceneError, match="method: must be one of"):
         Simulator(model, method="fast")
     assert Simulator(model).method == "serial"
@@ -89,9 +86,9 @@ def test_grid_layout_matches_rows(device, resolution):
     assert grid and not rows
     np.testing.assert_allclose(q_grid, q_rows, rtol=0, atol=1e-6)
     assert np.abs(q_rows[0] - q_rows[0, 0]).max() > 0.1  # it moved and deformed
-    frame_method = "persistent" if device.startswith("cuda") else "serial"
-    np.testing.assert_allclose(run(frame_method, "auto")[1], run(frame_method, "rows")[1], rtol=0, atol=1e-5)
-    np.testing.assert_allclose(run(frame_method, "auto")[1], q_rows, rtol=0, atol=1e-5)
+    if device == "cpu":
+        np.testing.assert_allclose(run("serial", "auto")[1], run("serial", "rows")[1], rtol=0, atol=1e-5)
+        np.testing.assert_allclose(run("serial", "auto")[1], q_rows, rtol=0, atol=1e-5)
 
 
 def test_grid_layout_needs_one_uniform_grid(device):
@@ -99,45 +96,3 @@ def test_grid_layout_needs_one_uniform_grid(device):
     assert model_of([cloth], device).adjacency_is_grid
     two = model_of([grid_cloth(4, name="a"), grid_cloth(4, name="b", center=(0, 2, 0))], device)
     assert not two.adjacency_is_grid  # two cloths a world: rows
-
-
-def _stable_substeps(model, remainder):
-    """The fewest substeps at or above the stability estimate's choice that leave ``remainder`` modulo 4."""
-    n = Simulator(model, method="gather").substeps
-    return n + (remainder - n) % 4
-
-
-@pytest.mark.parametrize("resolution, worlds, remainder", [((32, 32), 1, 0), ((24, 24), 3, 3), ((70, 37), 2, 1)])
-def test_persistent_matches_gather(device, resolution, worlds, remainder):
-    """The persistent method (a frame in one launch, one particle a thread, blocks meeting at a grid barrier
-    between substeps) gives the motion of one launch a substep, for one block, several, and several
-    worlds; both parities. The same per-particle function runs on the same inputs; 1e-6 m allows for the
-    compiler fusing multiply-adds differently in the two kernels. Its own bad-state check is tested in
-    test_stability.py."""
-    if not device.startswith("cuda"):
-        pytest.skip("the persistent method is CUDA only")
-
-    def run(method):
-        cloth = grid_cloth(resolution=resolution, size=(1.0, 0.9), pin="top-corners", center=(0.0, 0.8, 0.0))
-        spheres = [Sphere(center=(0.0, 0.4, 0.0), radius=0.3)]
-        model = model_of([cloth], device, spheres=spheres, planes=[Plane()], worlds=worlds)
-        sim = Simulator(model, fps=60.0, substeps=_stable_substeps(model, remainder), method=method)
-        sim.step(12)
-        return sim.positions()
-
-    q_persistent, q_gather = run("persistent"), run("gather")
-    assert np.abs(q_gather[0] - q_gather[0, 0]).max() > 0.1  # it moved and deformed
-    np.testing.assert_allclose(q_persistent, q_gather, rtol=0, atol=1e-6)
-
-
-def test_persistent_method_is_checked(device):
-    model = model_of([grid_cloth(4)], device)
-    if device == "cpu":
-        with pytest.raises(SceneError, match="'persistent' needs a CUDA device"):
-            Simulator(model, method="persistent")
-        return
-    big = model_of([grid_cloth(4)], device, worlds=wp.get_device(device).sm_count * 16 + 1)
-    with pytest.raises(SceneError, match="at most 256 particles an SM"):
-        Simulator(big, method="persistent")
-    assert Simulator(big).method == "gather"
-    assert Simulator(model).method == "persistent"
