@@ -60,3 +60,16 @@ def test_quick_benchmark_runs(tmp_path):
         assert r["speedup"] == pytest.approx(r["ref_frame_ms_median"] / r["frame_ms_median"], rel=1e-9)
     assert "target_met" in cases["single-32"] and "target_met" in cases["single-64"]  # the CPU targets
     assert "targets:" in proc.stdout
+
+
+def test_writer_diagnostic_runs():
+    """``python -m benchmarks.writer`` (the USD writer timed alone) runs and reports a time a frame."""
+    out = subprocess.run(
+        [sys.executable, "-m", "benchmarks.writer", "--grid", "16", "--frames", "70"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=True,
+    ).stdout
+    assert "16^2 (256 points" in out and "ms a frame" in out, out
