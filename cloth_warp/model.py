@@ -93,9 +93,9 @@ class Model:
         self._world_mass: dict = {}
 
     # The per-spring arrays of every world: only the per-spring kernels read them (the "atomic" method and,
-    # for a world that is not one grid, the "serial" CPU frame). The gather method and the
-    # stability estimate never do, so they are made on first use: a 32^2 copy then takes 88 bytes a
-    # particle on the device instead of 225.
+    # for a world that is not one grid, the "serial" CPU frame). The gather method, the serial frame of a
+    # grid cloth and the stability estimate never do, so they are made on first use: a 32^2 copy then takes
+    # 60 bytes a particle with gather and 84 with serial instead of 221.
 
     @property
     def spring_indices_host(self) -> np.ndarray:

@@ -105,7 +105,7 @@ class Simulator:
             # Made now, not first inside a CUDA graph capture: the forces and per-spring arrays they read.
             for state in self.states:
                 _ = state.particle_f
-            _ = model.spring_indices
+        self._spring_lists = self._pick_spring_lists()
         self.cur = 0
         self.frame = 0
         self.time = 0.0
@@ -242,6 +242,19 @@ class Simulator:
         for module in modules[self.method] + [integrate]:  # integrate: the bad-state check of every frame
             wp.load_module(module, device=self.device)
 
+    def _pick_spring_lists(self):
+        """The per-spring arrays a frame reads: the model's for ``atomic`` and for ``serial`` on worlds that
+        are not one grid; empty ones for ``serial`` on a grid cloth, whose kernel uses the grid's fixed
+        neighbours (24 bytes a spring never made: 84 bytes a particle of a 32^2 cloth instead of 221)."""
+        m = self.model
+        if self.method == "atomic" or (self.method == "serial" and m.grid_adjacency.grid_nx == 0):
+            return (m.spring_indices, m.spring_rest_length, m.spring_ke, m.spring_kd)
+        if self.method != "serial":
+            return None
+        d = self.device
+        empty = wp.empty(0, dtype=float, device=d)
+        return (wp.empty(0, dtype=wp.vec2i, device=d), empty, empty, empty)
+
     def _launch_frame(self):
         """All substeps of a frame in one launch on the CPU; the states alternate as one launch a substep."""
         m, c, n = self.model, self.control, self.substeps
@@ -251,7 +264,7 @@ class Simulator:
             dim=1,
             inputs=[
                 m.grid_adjacency, m.material_ke, m.material_kd, m.particles_per_world, m.materials_per_world,
-                m.spring_indices, m.spring_rest_length, m.spring_ke, m.spring_kd, m.particle_inv_mass,
+                *self._spring_lists, m.particle_inv_mass,
                 m.particle_radius, m.particle_world, c.world_gravity, c.world_drag,
                 c.colliders, n, self.frame_dt, a.particle_q, a.particle_dq, b.particle_q, b.particle_dq,
                 a.particle_f,

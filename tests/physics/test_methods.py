@@ -96,3 +96,16 @@ def test_grid_layout_needs_one_uniform_grid(device):
     assert model_of([cloth], device).adjacency_is_grid
     two = model_of([grid_cloth(4, name="a"), grid_cloth(4, name="b", center=(0, 2, 0))], device)
     assert not two.adjacency_is_grid  # two cloths a world: rows
+
+
+def test_serial_grid_frame_makes_no_spring_lists():
+    """The serial CPU frame of a grid cloth reads the grid's fixed neighbours, so the per-spring arrays are
+    never made; a world of two cloths reads them. Both still move (the serial kernels ran)."""
+    grid = model_of([grid_cloth(6)], "cpu")
+    two = model_of([grid_cloth(4, name="a"), grid_cloth(4, name="b", center=(0, 2, 0))], "cpu")
+    for model, lists in ((grid, False), (two, True)):
+        sim = Simulator(model, fps=60.0)
+        sim.step(3)
+        assert sim.method == "serial"
+        assert (model._spring_arrays is not None) == lists
+        assert np.abs(sim.positions() - model.initial_q).max() > 1e-3
