@@ -102,6 +102,22 @@ def first_hit(
     return best, kind, index, normal, front
 
 
+@wp.func
+def filtered_square_wave(x: float, w: float):
+    """The mean over [x - w/2, x + w/2] of +1 where floor(x) is even and -1 where it is odd: a checker
+    axis box-filtered over a footprint ``w`` (checker squares), so far squares fade to their mean instead of
+    aliasing. Its integral is 1 - |mod(x, 2) - 1|."""
+    if w < 1.0e-4:
+        if int(wp.floor(x)) % 2 == 0:
+            return 1.0
+        return -1.0
+    a = x + 0.5 * w
+    b = x - 0.5 * w
+    fa = 1.0 - wp.abs(a - 2.0 * wp.floor(0.5 * a) - 1.0)
+    fb = 1.0 - wp.abs(b - 2.0 * wp.floor(0.5 * b) - 1.0)
+    return (fa - fb) / w
+
+
 @wp.kernel(grid_stride=False)
 def render_samples(
     # Scene:
@@ -145,12 +161,21 @@ def render_samples(
             if front != 0:
                 albedo = cloth_front
         elif kind == KIND_PLANE:
-            cx = int(wp.floor(p[0] / checker))
-            cz = int(wp.floor(p[2] / checker))
-            cy = int(wp.floor(p[1] / checker))
-            shade = 0.82
-            if (cx + cy + cz) % 2 != 0:
-                shade = 0.66
+            # The sample's footprint on the plane, in checker squares: the spacing of samples at distance t,
+            # stretched by the grazing angle (capped at 20x).
+            spacing = 2.0 * camera.tan_half_fov / float(camera.height)
+            if camera.orthographic == 0:
+                spacing = spacing * t
+            w = spacing / wp.max(wp.abs(wp.dot(d, n)), 0.05) / checker
+            q = p / checker
+            # Along each axis the footprint's extent within the plane (none along a floor's y).
+            even = (
+                filtered_square_wave(q[0], w * wp.sqrt(wp.max(1.0 - n[0] * n[0], 0.0)))
+                * filtered_square_wave(q[1], w * wp.sqrt(wp.max(1.0 - n[1] * n[1], 0.0)))
+                * filtered_square_wave(q[2], w * wp.sqrt(wp.max(1.0 - n[2] * n[2], 0.0)))
+            )
+            # even = +1 on squares whose index sum is even (0.82), -1 on odd ones (0.66).
+            shade = 0.74 + 0.08 * even
             albedo = wp.vec3(shade, shade, shade * 0.97)
         # Key light with a shadow ray (towards the light) against cloth and spheres.
         to_key = -key_dir

@@ -161,3 +161,37 @@ def test_perspective_camera_frames_the_box_tightly(view, size):
         extent.append(max(abs(r @ right) / depth / (tan_half * aspect), abs(r @ up) / depth / tan_half))
     assert max(extent) <= 1.0
     assert max(extent) >= 0.9
+
+
+def test_floor_checker_is_box_filtered():
+    """The checker's square wave averaged over a footprint ``w`` equals a dense numerical average (to 2e-3,
+    the quadrature's own error with 20,001 points), is the exact wave for a point footprint, and is 0 (the
+    mean grey) over whole periods: far squares fade instead of aliasing."""
+    import warp as wp
+    from cloth_warp.kernels.render import filtered_square_wave
+
+    @wp.kernel
+    def evaluate(x: wp.array[float], w: wp.array[float], out: wp.array[float]):
+        i = wp.tid()
+        out[i] = filtered_square_wave(x[i], w[i])
+
+    rng = np.random.default_rng(1)
+    x = np.concatenate([rng.uniform(-5, 5, 40), [0.25, -0.25, 0.5, 3.0]]).astype(np.float32)
+    w = np.concatenate([rng.uniform(0.01, 3.0, 40), [0.0, 0.0, 1.0, 2.0]]).astype(np.float32)
+    out = wp.zeros(len(x), dtype=float, device="cpu")
+    wp.launch(evaluate, dim=len(x), inputs=[wp.array(x, device="cpu"), wp.array(w, device="cpu")], outputs=[out],
+              device="cpu")  # fmt: skip
+    got = out.numpy()
+
+    def wave(t):
+        return np.where(np.floor(t) % 2 == 0, 1.0, -1.0)
+
+    for k in range(len(x)):
+        if w[k] == 0.0:
+            expected = wave(x[k])
+        else:
+            expected = wave(np.linspace(x[k] - w[k] / 2, x[k] + w[k] / 2, 20001)).mean()
+        assert abs(got[k] - expected) < 2e-3, (x[k], w[k], got[k], expected)
+    assert got[-4] == 1.0 and got[-3] == -1.0  # point footprints: the exact wave
+    assert got[-2] == pytest.approx(1.0)  # [0, 1]: one even square
+    assert got[-1] == pytest.approx(0.0, abs=1e-6)  # a whole period: the mean
