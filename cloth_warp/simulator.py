@@ -110,6 +110,9 @@ class Simulator:
         self.frame = 0
         self.time = 0.0
         self._graphs: dict[int, object] = {}
+        # The serial method's recorded launches, by the state the frame starts in: packing the arguments
+        # (structs and 24 arrays) took 0.14 ms of a 1.4 ms frame at 32^2 on the CPU.
+        self._frame_launches: dict[int, tuple] = {}
         self._first_bad = wp.full(1, _NO_BAD, dtype=int, device=self.device)
 
         w = model.world_count
@@ -205,6 +208,7 @@ class Simulator:
                 )
         self.substeps = n
         self._graphs.clear()
+        self._frame_launches.clear()
 
     def stability_summary(self) -> str:
         """One line: the substeps in use and the stability limit."""
@@ -216,17 +220,17 @@ class Simulator:
     def _substep_loop(self):
         m, c, dt, n = self.model, self.control, self.dt, self.substeps
         if self.method == "serial":
-            self._launch_frame()
-        else:
-            for k in range(n):
-                s_in, s_out = self.states[self.cur], self.states[1 - self.cur]
-                if self.method == "atomic":
-                    launch_eval_springs(m, s_in, dt)
-                    launch_integrate(m, c, s_in, s_out, dt)
-                    launch_collide(m, c, s_out, (k + 1) / n, self.frame_dt, dt)
-                else:
-                    launch_step_gather(m, c, s_in, s_out, (k + 1) / n, self.frame_dt, dt)
-                self.cur = 1 - self.cur
+            self._launch_frame()  # with the bad-state check
+            return
+        for k in range(n):
+            s_in, s_out = self.states[self.cur], self.states[1 - self.cur]
+            if self.method == "atomic":
+                launch_eval_springs(m, s_in, dt)
+                launch_integrate(m, c, s_in, s_out, dt)
+                launch_collide(m, c, s_out, (k + 1) / n, self.frame_dt, dt)
+            else:
+                launch_step_gather(m, c, s_in, s_out, (k + 1) / n, self.frame_dt, dt)
+            self.cur = 1 - self.cur
         launch_find_bad_particle(m, self.states[self.cur], dt, self._first_bad)
 
     def load_kernels(self):
@@ -256,21 +260,32 @@ class Simulator:
         return (wp.empty(0, dtype=wp.vec2i, device=d), empty, empty, empty)
 
     def _launch_frame(self):
-        """All substeps of a frame in one launch on the CPU; the states alternate as one launch a substep."""
+        """All substeps of a frame in one launch on the CPU, then the bad-state check; the states alternate
+        as one launch a substep would leave them. Both launches are recorded once per starting state and
+        replayed (their arguments are fixed: tunable parameters live in arrays)."""
         m, c, n = self.model, self.control, self.substeps
-        a, b = self.states[self.cur], self.states[1 - self.cur]
-        wp.launch(
-            simulate_frame_serial,
-            dim=1,
-            inputs=[
-                m.grid_adjacency, m.material_ke, m.material_kd, m.particles_per_world, m.materials_per_world,
-                *self._spring_lists, m.particle_inv_mass,
-                m.particle_radius, m.particle_world, c.world_gravity, c.world_drag,
-                c.colliders, n, self.frame_dt, a.particle_q, a.particle_dq, b.particle_q, b.particle_dq,
-                a.particle_f,
-            ],
-            device=self.device,
-        )  # fmt: skip
+        launches = self._frame_launches.get(self.cur)
+        if launches is None:
+            a, b = self.states[self.cur], self.states[1 - self.cur]
+            end = b if n % 2 else a
+            frame = wp.launch(
+                simulate_frame_serial,
+                dim=1,
+                inputs=[
+                    m.grid_adjacency, m.material_ke, m.material_kd, m.particles_per_world, m.materials_per_world,
+                    *self._spring_lists, m.particle_inv_mass,
+                    m.particle_radius, m.particle_world, c.world_gravity, c.world_drag,
+                    c.colliders, n, self.frame_dt, a.particle_q, a.particle_dq, b.particle_q, b.particle_dq,
+                    a.particle_f,
+                ],
+                device=self.device,
+                record_cmd=True,
+            )  # fmt: skip
+            check = launch_find_bad_particle(m, end, self.dt, self._first_bad, record_cmd=True)
+            launches = self._frame_launches[self.cur] = (frame, check)
+        for launch in launches:
+            if launch is not None:
+                launch.launch()
         if n % 2:
             self.cur = 1 - self.cur
 

@@ -100,14 +100,16 @@ def find_bad_particle(
         wp.atomic_min(first_bad, 0, tid)
 
 
-def launch_find_bad_particle(model, state, dt: float, first_bad):
-    """Sets ``first_bad[0]`` to the first bad particle's index, if it is lower than its current value."""
+def launch_find_bad_particle(model, state, dt: float, first_bad, record_cmd: bool = False):
+    """Sets ``first_bad[0]`` to the first bad particle's index, if it is lower than its current value
+    (with ``record_cmd``: returns that launch, not run yet; None without particles)."""
     if model.particle_count == 0:
-        return
-    wp.launch(
+        return None
+    return wp.launch(
         find_bad_particle,
         dim=model.particle_count,
         inputs=[state.particle_q, state.particle_dq, RUNAWAY_SPEED * dt],
         outputs=[first_bad],
         device=model.device,
+        record_cmd=record_cmd,
     )
