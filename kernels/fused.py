@@ -260,14 +260,14 @@ def step_gather(
 
 @wp.func
 def serial_term(f: wp.array[wp.vec3], q: wp.vec3, dq: wp.vec3, q_in: wp.array[wp.vec3], dq_in: wp.array[wp.vec3],
-                j: int, rest: float, ke: float, kd: float, inv_dt: float):  # fmt: skip
-    """The force of one spring on its first particle (at ``q``); adds the opposite to particle ``j``."""
+                j: int, rest: float, ke: float, kd_dt: float):  # fmt: skip
+    """The force of one spring on its first particle (at ``q``); adds the opposite to particle ``j``.
+    ``kd_dt`` is the damping over the substep, kd / dt: the relative velocity is (dq - dq_j) / dt."""
     xij = q - q_in[j]
     length = wp.length(xij)
     # Branch-free guard: a zero-length spring has xij = 0, so d = 0 and it adds no force (no NaN).
     d = xij * (1.0 / wp.max(length, MIN_SPRING_LENGTH))
-    vij = (dq - dq_in[j]) * inv_dt
-    fs = (ke * (length - rest) + kd * wp.dot(vij, d)) * d
+    fs = (ke * (length - rest) + kd_dt * wp.dot(dq - dq_in[j], d)) * d
     wp.atomic_add(f, j, fs)
     return -fs
 
@@ -306,6 +306,9 @@ def serial_grid_substep(
     for world in range(q_in.shape[0] // particles_per_world):
         mb = world * materials_per_world
         ke_s, kd_s, ke_h, kd_h, ke_b, kd_b = grid_materials(material_ke, material_kd, m, mb)
+        kd_s_dt = kd_s * inv_dt
+        kd_h_dt = kd_h * inv_dt
+        kd_b_dt = kd_b * inv_dt
         gravity = world_gravity[world]
         drag = world_drag[world]
         p = world * particles_per_world
@@ -315,17 +318,17 @@ def serial_grid_substep(
                 dq = dq_in[p]
                 fp = wp.vec3(0.0)
                 if i + 1 < nx:
-                    fp += serial_term(f, q, dq, q_in, dq_in, p + 1, r[0], ke_s, kd_s, inv_dt)
+                    fp += serial_term(f, q, dq, q_in, dq_in, p + 1, r[0], ke_s, kd_s_dt)
                 if j + 1 < ny:
-                    fp += serial_term(f, q, dq, q_in, dq_in, p + nx, r[1], ke_s, kd_s, inv_dt)
+                    fp += serial_term(f, q, dq, q_in, dq_in, p + nx, r[1], ke_s, kd_s_dt)
                     if i + 1 < nx:
-                        fp += serial_term(f, q, dq, q_in, dq_in, p + nx + 1, r[2], ke_h, kd_h, inv_dt)
+                        fp += serial_term(f, q, dq, q_in, dq_in, p + nx + 1, r[2], ke_h, kd_h_dt)
                     if i > 0:
-                        fp += serial_term(f, q, dq, q_in, dq_in, p + nx - 1, r[3], ke_h, kd_h, inv_dt)
+                        fp += serial_term(f, q, dq, q_in, dq_in, p + nx - 1, r[3], ke_h, kd_h_dt)
                 if i + 2 < nx:
-                    fp += serial_term(f, q, dq, q_in, dq_in, p + 2, r[4], ke_b, kd_b, inv_dt)
+                    fp += serial_term(f, q, dq, q_in, dq_in, p + 2, r[4], ke_b, kd_b_dt)
                 if j + 2 < ny:
-                    fp += serial_term(f, q, dq, q_in, dq_in, p + 2 * nx, r[5], ke_b, kd_b, inv_dt)
+                    fp += serial_term(f, q, dq, q_in, dq_in, p + 2 * nx, r[5], ke_b, kd_b_dt)
                 w = particle_inv_mass[p]
                 if w == 0.0:
                     q_out[p] = q
@@ -381,7 +384,7 @@ def serial_substep(
         wp.atomic_add(
             f, i,
             serial_term(f, q_in[i], dq_in[i], q_in, dq_in, ij[1], spring_rest_length[s], spring_ke[s],
-                        spring_kd[s], inv_dt),
+                        spring_kd[s] * inv_dt),
         )  # fmt: skip
     collide = colliders.spheres_per_world + colliders.planes_per_world > 0
     for i in range(q_in.shape[0]):
