@@ -302,7 +302,6 @@ def serial_grid_substep(
     r = adjacency.grid_rest
     m = adjacency.grid_material
     inv_dt = 1.0 / dt
-    collide = colliders.spheres_per_world + colliders.planes_per_world > 0
     for world in range(q_in.shape[0] // particles_per_world):
         mb = world * materials_per_world
         ke_s, kd_s, ke_h, kd_h, ke_b, kd_b = grid_materials(material_ke, material_kd, m, mb)
@@ -334,9 +333,8 @@ def serial_grid_substep(
                     q_out[p] = q
                     dq_out[p] = wp.vec3(0.0)
                 else:
-                    q, dq = advance_particle(q, dq, f[p] + fp, w, gravity, drag, dt)
-                    if collide:
-                        q, dq = resolve_collisions(colliders, q, dq, particle_radius[p], world, alpha, frame_dt, dt)
+                    q, dq = advance_and_collide(q, dq, f[p] + fp, w, gravity, drag, colliders, particle_radius[p],
+                                                world, alpha, frame_dt, dt)  # fmt: skip
                     q_out[p] = q
                     dq_out[p] = dq
                 f[p] = wp.vec3(0.0)
@@ -386,7 +384,6 @@ def serial_substep(
             serial_term(f, q_in[i], dq_in[i], q_in, dq_in, ij[1], spring_rest_length[s], spring_ke[s],
                         spring_kd[s] * inv_dt),
         )  # fmt: skip
-    collide = colliders.spheres_per_world + colliders.planes_per_world > 0
     for i in range(q_in.shape[0]):
         w = particle_inv_mass[i]
         if w == 0.0:
@@ -394,9 +391,8 @@ def serial_substep(
             dq_out[i] = wp.vec3(0.0)
         else:
             world = particle_world[i]
-            q, dq = advance_particle(q_in[i], dq_in[i], f[i], w, world_gravity[world], world_drag[world], dt)
-            if collide:
-                q, dq = resolve_collisions(colliders, q, dq, particle_radius[i], world, alpha, frame_dt, dt)
+            q, dq = advance_and_collide(q_in[i], dq_in[i], f[i], w, world_gravity[world], world_drag[world], colliders,
+                                        particle_radius[i], world, alpha, frame_dt, dt)  # fmt: skip
             q_out[i] = q
             dq_out[i] = dq
         f[i] = wp.vec3(0.0)
