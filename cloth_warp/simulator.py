@@ -105,7 +105,9 @@ class Simulator:
             # Made now, not first inside a CUDA graph capture: the forces and per-spring arrays they read.
             for state in self.states:
                 _ = state.particle_f
-        self._spring_lists = self._pick_spring_lists()
+        if self.method == "atomic":
+            _ = model.spring_indices  # makes all the per-spring arrays
+        self._spring_lists = self._serial_spring_lists() if self.method == "serial" else None
         self.cur = 0
         self.frame = 0
         self.time = 0.0
@@ -246,15 +248,13 @@ class Simulator:
         for module in modules[self.method] + [integrate]:  # integrate: the bad-state check of every frame
             wp.load_module(module, device=self.device)
 
-    def _pick_spring_lists(self):
-        """The per-spring arrays a frame reads: the model's for ``atomic`` and for ``serial`` on worlds that
-        are not one grid; empty ones for ``serial`` on a grid cloth, whose kernel uses the grid's fixed
-        neighbours (24 bytes a spring never made: 84 bytes a particle of a 32^2 cloth instead of 221)."""
+    def _serial_spring_lists(self):
+        """The per-spring arrays the serial frame reads: the model's on worlds that are not one grid; empty
+        ones for a grid cloth, whose kernel uses the grid's fixed neighbours (24 bytes a spring never made:
+        84 bytes a particle of a 32^2 cloth instead of 221)."""
         m = self.model
-        if self.method == "atomic" or (self.method == "serial" and m.grid_adjacency.grid_nx == 0):
+        if m.grid_adjacency.grid_nx == 0:
             return (m.spring_indices, m.spring_rest_length, m.spring_ke, m.spring_kd)
-        if self.method != "serial":
-            return None
         d = self.device
         empty = wp.empty(0, dtype=float, device=d)
         return (wp.empty(0, dtype=wp.vec2i, device=d), empty, empty, empty)
