@@ -79,8 +79,7 @@ def make_camera(view: str, bounds_lo, bounds_hi, width: int, height: int):
         # centre lies (r.right, r.up) off the axis at depth distance - r.direction, and must be within
         # tan_half (times the aspect across) of it. Tighter than fitting the bounding sphere, which leaves a
         # long row of batch copies small in the middle of the picture.
-        corners = center + half * np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)])
-        rel = corners - center
+        rel = half * np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)])  # corners - centre
         need = np.maximum(np.abs(rel @ right) / (tan_half * aspect), np.abs(rel @ up) / tan_half) + rel @ direction
         distance = float(need.max()) * 1.05 + 1e-3
         eye = center + direction * distance
