@@ -16,7 +16,7 @@ import warp as wp
 from .builder import SPRING_KINDS, ClothInfo, ModelBuilder
 
 
-def _tile(a: np.ndarray, worlds: int, offset: int = 0) -> np.ndarray:
+def tile_worlds(a: np.ndarray, worlds: int, offset: int = 0) -> np.ndarray:
     """Repeats ``a`` once per world, adding ``w * offset`` to copy ``w``."""
     reps = np.concatenate([a + w * offset for w in range(worlds)]) if offset else np.concatenate([a] * worlds)
     return reps
@@ -68,9 +68,9 @@ class Model:
         self.spring_count = len(springs) * worlds
 
         inv_mass = np.concatenate(builder.masses)
-        self.initial_q = _tile(q, worlds).astype(np.float32)
-        self.initial_velocity = _tile(np.concatenate(builder.velocities), worlds).astype(np.float32)
-        self.inv_mass_host = _tile(inv_mass, worlds).astype(np.float32)
+        self.initial_q = tile_worlds(q, worlds).astype(np.float32)
+        self.initial_velocity = tile_worlds(np.concatenate(builder.velocities), worlds).astype(np.float32)
+        self.inv_mass_host = tile_worlds(inv_mass, worlds).astype(np.float32)
         self.material_ke_host = np.tile(np.asarray(builder.material_ke, np.float32), worlds)
         self.material_kd_host = np.tile(np.asarray(builder.material_kd, np.float32), worlds)
         self._springs_local = springs.astype(np.int32)  # world 0's; the others' are offset copies
@@ -78,7 +78,7 @@ class Model:
 
         d = self.device
         self.particle_inv_mass = wp.array(self.inv_mass_host, dtype=float, device=d)
-        self.radius_host = _tile(np.concatenate(builder.radii), worlds).astype(np.float32)
+        self.radius_host = tile_worlds(np.concatenate(builder.radii), worlds).astype(np.float32)
         self.particle_radius = wp.array(self.radius_host, dtype=float, device=d)
         self.particle_world = wp.array(np.repeat(np.arange(worlds), builder.particle_count), dtype=int, device=d)
         self.rest_length_host = rest.astype(np.float32)
@@ -101,12 +101,12 @@ class Model:
     def spring_indices_host(self) -> np.ndarray:
         """Particle pairs of every world's springs, shape (spring_count, 2) (made on each call: world 0's
         are ``spring_indices_host[:springs_per_world]``, cheaper as ``springs_local``)."""
-        return _tile(self._springs_local, self.world_count, self.particles_per_world)
+        return tile_worlds(self._springs_local, self.world_count, self.particles_per_world)
 
     @property
     def spring_material_host(self) -> np.ndarray:
         """Material of every world's springs, shape (spring_count,) (made on each call)."""
-        return _tile(self._materials_local, self.world_count, self.materials_per_world)
+        return tile_worlds(self._materials_local, self.world_count, self.materials_per_world)
 
     @property
     def springs_local(self) -> np.ndarray:

@@ -40,6 +40,7 @@ import warp as wp
 from .errors import StabilityError
 from .kernels import linalg
 from .kernels.springs import apply_spring_operator
+from .model import tile_worlds
 
 # auto substeps keep 10% below the estimated limit: room for the geometric stiffness of stretched springs
 # (a few percent for cloth under gravity), for Lanczos approaching rho from below, and for collisions.
@@ -203,16 +204,13 @@ def _sub_model(model, q_host: np.ndarray, worlds: list[int]):
     n, s, m = model.particles_per_world, model.springs_per_world, model.materials_per_world
     r, d = len(worlds), model.device
     w = model.inv_mass_host.reshape(model.world_count, n)[worlds].ravel()
-    local = model.springs_local
     sub = SimpleNamespace(
         device=d,
         particle_count=r * n,
         spring_count=r * s,
         inv_mass_host=w,
-        spring_indices=wp.array(np.concatenate([local + k * n for k in range(r)]), dtype=wp.vec2i, device=d),
-        spring_material=wp.array(
-            np.concatenate([model.materials_local + k * m for k in range(r)]), dtype=int, device=d
-        ),
+        spring_indices=wp.array(tile_worlds(model.springs_local, r, n), dtype=wp.vec2i, device=d),
+        spring_material=wp.array(tile_worlds(model.materials_local, r, m), dtype=int, device=d),
         material_ke=wp.array(model.material_ke_host.reshape(-1, m)[worlds].ravel(), dtype=float, device=d),
         material_kd=wp.array(model.material_kd_host.reshape(-1, m)[worlds].ravel(), dtype=float, device=d),
         particle_sqrt_inv_mass=wp.array(np.sqrt(w), dtype=float, device=d),
