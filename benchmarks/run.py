@@ -103,9 +103,6 @@ def _model_bytes(sim) -> int:
         if id(value) not in seen:
             seen.add(id(value))
             total += value.capacity
-    if sim.method == "gather":
-        adj = sim.model.adjacency
-        total += sum(getattr(adj, f).capacity for f in ("offsets", "neighbor", "rest", "material"))
     return total
 
 
