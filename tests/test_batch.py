@@ -23,11 +23,17 @@ def _deterministic(device):
     return ["gather"] if device.startswith("cuda") else ["serial", "gather"]
 
 
+def _deterministic_method(device, index):
+    """The device's ``index``-th deterministic method; skips the test where the device has fewer."""
+    methods = _deterministic(device)
+    if index >= len(methods):
+        pytest.skip(f"{device} has {len(methods)} deterministic method(s)")
+    return methods[index]
+
+
 @pytest.mark.parametrize("method_index", [0, 1])
 def test_identical_copies_stay_bitwise_identical(device, method_index):
-    if method_index >= len(_deterministic(device)):
-        pytest.skip(f"{device} has one deterministic method")
-    method = _deterministic(device)[method_index]
+    method = _deterministic_method(device, method_index)
     sim = Simulator.from_scene(_scene(4), device=device, method=method)
     sim.step(40)
     q = sim.positions("sheet")
@@ -39,9 +45,7 @@ def test_identical_copies_stay_bitwise_identical(device, method_index):
 
 @pytest.mark.parametrize("method_index", [0, 1])
 def test_changing_one_copy_changes_no_other_by_a_bit(device, method_index):
-    if method_index >= len(_deterministic(device)):
-        pytest.skip(f"{device} has one deterministic method")
-    method = _deterministic(device)[method_index]
+    method = _deterministic_method(device, method_index)
     base = Simulator.from_scene(_scene(3), device=device, method=method)
     varied = Simulator.from_scene(
         _scene(3, {"cloth.sheet.stretch.ke": [200.0, 50.0, 200.0], "sphere.0.radius": [0.25, 0.35, 0.25]}),
