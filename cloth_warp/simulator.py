@@ -236,7 +236,7 @@ class Simulator:
         """
         from .kernels import guard
 
-        for module in [*self.solver.kernels(), guard]:  # guard: the bad-state check of every frame
+        for module in [*self.solver.all_kernels(), guard]:  # guard: the bad-state check of every frame
             wp.load_module(module, device=self.device)
 
     def _advance(self):

@@ -5,6 +5,23 @@ from __future__ import annotations
 from typing import ClassVar
 
 
+class StepPass:
+    """A correction that runs after every substep of every solver, on the substep's result (strain limiting,
+    self-collision). It reads ``state_in`` (the substep's start) and corrects ``state_out`` in place, positions
+    and displacements together, so that the next substep sees the velocity the correction implies. Like a
+    solver's launches it must be capturable: no host reads or allocations in :meth:`apply`.
+    """
+
+    name: ClassVar[str] = ""
+
+    def apply(self, state_in, state_out, control, dt: float, alpha: float):
+        raise NotImplementedError
+
+    def kernels(self) -> list:
+        """The Warp modules :meth:`apply` launches."""
+        return []
+
+
 class Solver:
     """Advances a state by substeps, or by a whole frame.
 
@@ -26,6 +43,18 @@ class Solver:
     def __init__(self, model, control):
         self.model = model
         self.device = model.device
+        self.passes: list[StepPass] = []
+        """Corrections run after every substep, in order (:meth:`add_pass`)."""
+
+    def add_pass(self, step_pass: StepPass):
+        """Runs ``step_pass`` after every substep from now on. A solver that fuses a whole frame into one launch
+        falls back to substeps while it has passes."""
+        self.passes.append(step_pass)
+
+    def after_step(self, state_in, state_out, control, dt: float, alpha: float):
+        """Runs the passes on a substep's result; every :meth:`step` ends with it."""
+        for step_pass in self.passes:
+            step_pass.apply(state_in, state_out, control, dt, alpha)
 
     def step(self, state_in, state_out, control, dt: float, alpha: float):
         """One substep of length ``dt`` [s] from ``state_in`` into ``state_out``; ``alpha`` is the end of the
@@ -45,8 +74,13 @@ class Solver:
         """Called after the control's parameters were uploaded: refresh anything derived from them."""
 
     def kernels(self) -> list:
-        """The Warp modules (or kernels) a frame launches, so that they can be compiled before a run starts."""
+        """The Warp modules (or kernels) a frame launches, so that they can be compiled before a run starts; the
+        passes' are in :meth:`all_kernels`."""
         return []
+
+    def all_kernels(self) -> list:
+        """:meth:`kernels` and those of the passes."""
+        return [*self.kernels(), *(k for p in self.passes for k in p.kernels())]
 
     def analyze(self, control, frame_dt: float, q):
         """The report that picks the substep count (``auto_substeps``, ``check``, ``describe``); explicit solvers

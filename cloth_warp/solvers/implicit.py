@@ -200,9 +200,10 @@ class ImplicitSolver(Solver):
             outputs=[q_out, state_out.particle_dq],
             device=d,
         )
+        self.after_step(state_in, state_out, control, dt, alpha)
 
     def frame(self, state_a, state_b, control, substeps, frame_dt):
-        if self.device.is_cuda:
+        if self.device.is_cuda or self.passes:
             return super().frame(state_a, state_b, control, substeps, frame_dt)
         key = (id(state_a), id(state_b), substeps, frame_dt)
         if key not in self._launches:

@@ -143,6 +143,7 @@ class GatherSolver(_ExplicitSolver):
 
     def step(self, state_in, state_out, control, dt, alpha):
         launch_step_gather(self.kernel, self.adjacency, self.bending, control, state_in, state_out, alpha, dt)
+        self.after_step(state_in, state_out, control, dt, alpha)
 
     def kernels(self):
         return [self.kernel.module]
@@ -170,6 +171,7 @@ class AtomicSolver(_ExplicitSolver):
             launch_eval_bending(self.bending, control.params, state_in, dt, self.particle_f)
         launch_integrate(control, state_in, self.particle_f, state_out, dt)
         launch_collide(control, state_out, alpha, control.frame_dt, dt)
+        self.after_step(state_in, state_out, control, dt, alpha)
 
     def forces(self, state, dt: float):
         """The spring forces [N] of ``state`` with substep ``dt`` (damping sees ``dq / dt``), as numpy of
@@ -208,7 +210,17 @@ class SerialSolver(_ExplicitSolver):
         # structs and five arrays) took 0.14 ms of a 1.4 ms frame at 32^2.
         self._launches: dict = {}
 
+    def step(self, state_in, state_out, control, dt, alpha):
+        """One substep, used only while the solver has passes (its frame kernel cannot stop between substeps):
+        the gather kernel on the CPU device, the same forces summed per particle."""
+        if self._stepper is None:
+            self._stepper = GatherSolver(self.model, control, layout="auto" if self.layout == "grid" else "rows")
+        self._stepper.step(state_in, state_out, control, dt, alpha)
+        self.after_step(state_in, state_out, control, dt, alpha)
+
     def frame(self, state_a, state_b, control, substeps, frame_dt):
+        if self.passes:
+            return super().frame(state_a, state_b, control, substeps, frame_dt)
         key = (id(state_a), id(state_b), substeps, frame_dt)
         launch = self._launches.get(key)
         if launch is None:
@@ -231,4 +243,7 @@ class SerialSolver(_ExplicitSolver):
         self.springs.update(control)
 
     def kernels(self):
-        return [self.kernel.module]
+        return [self.kernel.module, *([step_gather_kernel(*self._gather_key()).module] if self.passes else [])]
+
+    def _gather_key(self):
+        return ("grid" if self.layout == "grid" else "rows", self.bend_springs, self.has_bending)
