@@ -205,6 +205,37 @@ def _cloth_geometry(cloth: Cloth, base_dir: str):
     return x, np.asarray(tris, np.int64), pinned, None
 
 
+def structural_edges(x, tris, resolution) -> tuple[np.ndarray, np.ndarray]:
+    """The edges strain limiting holds, shape (e, 2), and a colour for each, shape (e,): no two edges of a colour
+    share a particle. A grid's are its neighbour springs in four colours (rows and columns, by parity); a mesh's
+    its triangle edges, coloured greedily."""
+    if resolution is not None:
+        n0, n1 = resolution
+        idx = np.arange(n0 * n1).reshape(n1, n0)
+        i = np.broadcast_to(np.arange(n0 - 1), (n1, n0 - 1))
+        j = np.broadcast_to(np.arange(n1 - 1)[:, None], (n1 - 1, n0))
+        pairs = np.concatenate(
+            [
+                np.stack([idx[:, :-1].ravel(), idx[:, 1:].ravel()], 1),
+                np.stack([idx[:-1, :].ravel(), idx[1:, :].ravel()], 1),
+            ]
+        )
+        colour = np.concatenate([i.ravel() % 2, 2 + j.ravel() % 2])
+        return pairs.astype(np.int64), colour.astype(np.int32)
+    pairs, kinds = mesh_springs(tris)
+    pairs = pairs[kinds == STRETCH].astype(np.int64)
+    used = [set() for _ in range(len(x))]
+    colour = np.zeros(len(pairs), np.int32)
+    for k, (a, b) in enumerate(pairs):
+        c = 0
+        while c in used[a] or c in used[b]:
+            c += 1
+        colour[k] = c
+        used[a].add(c)
+        used[b].add(c)
+    return pairs, colour
+
+
 # What each material slot's stiffness is made of: ke = factor * modulus, the modulus one of these.
 TENSION, SHEAR_MODULUS, MEMBRANE, NONE = 0, 1, 2, 3
 
@@ -248,6 +279,8 @@ class ModelBuilder:
         self.planes: list[Plane] = []
         self.box = None
         self.particle_count = 0
+        self.strain_edges: list[tuple] = []
+        """Per strain-limited cloth: (edge pairs from its first particle, colours, rest lengths [m], max strain)."""
         self.bending: list[tuple] = []
         """Per material cloth: (first particle, cloth index, row offsets, neighbours, weights) of its bending
         operator (``cloth_warp.bending.bending_operator``)."""
@@ -279,6 +312,10 @@ class ModelBuilder:
         self.masses.append(inv_mass)
         self.radii.append(np.full(len(x), cloth.thickness))
         self.springs.append(pairs.astype(np.int64) + start)
+        if cloth.max_strain is not None:
+            edges, colour = structural_edges(x, tris, resolution)
+            rest = np.linalg.norm(x[edges[:, 0]] - x[edges[:, 1]], axis=1)
+            self.strain_edges.append((edges + start, colour, rest, float(cloth.max_strain)))
         self.spring_material.append(kinds + material_start)
         info = ClothInfo(
             cloth.name,

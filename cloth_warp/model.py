@@ -136,6 +136,10 @@ class Model:
         ``(offsets, neighbor, weight [1/m^2], cloth per particle)``, or None when no cloth is a material cloth
         (``cloth_warp.bending.bending_operator``): ``f_i = -B sum_j Q_ij (x_j - x_i)``."""
 
+        self.strain_edges = _strain_edges(builder.strain_edges)
+        """World 0's strain-limited edges ``(pairs (e, 2) int32, colour (e,) int32, rest [m] (e,), max strain (e,))``
+        sorted by colour, or None when no cloth has ``max_strain``."""
+
         self.initial_q = tile_worlds(q, worlds).astype(np.float32)
         self.initial_velocity = tile_worlds(np.concatenate(builder.velocities), worlds).astype(np.float32)
         self.default_inv_mass = tile_worlds(np.concatenate(builder.masses), worlds).astype(np.float32)
@@ -185,6 +189,22 @@ class Model:
     def control(self, **kwargs) -> Control:
         """A new control holding the model's parameters as built (``Control``'s keywords override them)."""
         return Control(self, **kwargs)
+
+
+def _strain_edges(parts: list[tuple]):
+    if not parts:
+        return None
+    pairs = np.concatenate([p[0] for p in parts])
+    colour = np.concatenate([p[1] for p in parts])
+    rest = np.concatenate([p[2] for p in parts])
+    limit = np.concatenate([np.full(len(p[0]), p[3]) for p in parts])
+    order = np.argsort(colour, kind="stable")
+    return (
+        pairs[order].astype(np.int32),
+        colour[order].astype(np.int32),
+        rest[order].astype(np.float32),
+        limit[order].astype(np.float32),
+    )
 
 
 class State:

@@ -139,6 +139,10 @@ class Simulation:
     """``"verlet"`` (explicit, bounded by its stability limit) or ``"implicit"`` (backward Euler, any step)."""
     iterations: int | None = None
     """Vertex block descent sweeps a substep of the implicit integrator (default 30)."""
+    self_collision: bool = False
+    """Every cloth collides with itself and with the other cloths of its batch copy (never with another copy),
+    layers kept at least their ``thickness`` apart (:mod:`cloth_warp.self_collision`). Off by default: it costs
+    more than the rest of a frame on the CPU device (see the README)."""
 
     def __post_init__(self):
         self.fps = _positive("fps", self.fps)
@@ -148,7 +152,7 @@ class Simulation:
                 raise SceneError("substeps", f'must be "auto" or an integer >= 1, got {self.substeps!r}')
         else:
             self.substeps = _integer("substeps", self.substeps, 1)
-        for name in ("allow_unstable", "deterministic"):
+        for name in ("allow_unstable", "deterministic", "self_collision"):
             if not isinstance(getattr(self, name), bool):
                 raise SceneError(name, f"must be true or false, got {_repr(getattr(self, name))}")
         self.gravity = _vector("gravity", self.gravity)
@@ -190,6 +194,9 @@ class Cloth:
     ``"cotton"``), the same at any resolution, with quadratic bending; instead of ``mass`` and the springs."""
     thickness: float = 0.005
     """Collision distance kept between particles and colliders [m]."""
+    max_strain: float | None = None
+    """Strain limiting: every structural spring (grid neighbours, mesh edges) is kept within this fraction of its
+    rest length, stretched or compressed, at the end of every frame (``0.01``: 1%); None: no limit."""
     velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
     """Initial velocity of every free particle [m/s]."""
     mesh: str | None = None
@@ -227,6 +234,10 @@ class Cloth:
         self.orientation = _string("orientation", self.orientation, ORIENTATIONS)
         self._check_model()
         self.thickness = _non_negative("thickness", self.thickness)
+        if self.max_strain is not None:
+            self.max_strain = _number("max_strain", self.max_strain)
+            if not 0.0 < self.max_strain < 1.0:
+                raise SceneError("max_strain", f"must be between 0 and 1 (0.01 is 1%), got {self.max_strain!r}")
         self.velocity = _vector("velocity", self.velocity)
         if self.mesh is not None:
             self.mesh = _string("mesh", self.mesh)

@@ -54,6 +54,15 @@ def resolve_device(name: str | None = "auto", *, verbose: bool = False):
     raise SceneError("device", f'unknown device {name!r}; use "auto", "cpu", "cuda" or "cuda:N"')
 
 
+def _add_self_collision(solver, model, control, on: bool):
+    """Self- and cloth-cloth collision (``self_collision``): a pass after every substep, the last one (it is
+    what keeps layers from crossing, so nothing may move them after it)."""
+    if on:
+        from .self_collision import SelfCollision
+
+        solver.add_pass(SelfCollision(model, control))
+
+
 @dataclass
 class Snapshot:
     """Everything a run needs to continue exactly where it was (see :meth:`Simulator.snapshot`)."""
@@ -66,6 +75,14 @@ class Snapshot:
     time: float
     substeps: int
     control: ControlSnapshot
+
+
+def _add_passes(solver, model):
+    """The corrections after every substep that the model asks for: strain limiting (cloths with ``max_strain``)."""
+    if model.strain_edges is not None:
+        from .strain import SWEEPS_PER_SUBSTEP, StrainLimit
+
+        solver.add_pass(StrainLimit(model, sweeps=SWEEPS_PER_SUBSTEP.get(solver.name, 1)))
 
 
 class Simulator:
@@ -90,6 +107,8 @@ class Simulator:
         integrator: ``"verlet"`` (explicit position Verlet, bounded by its stability limit) or ``"implicit"``
             (backward Euler, stable at any step; ``method`` is then ``"implicit"``).
         iterations: vertex block descent sweeps a substep of the implicit integrator (default 30).
+        self_collision: every cloth collides with itself and the other cloths of its batch copy
+            (:class:`~cloth_warp.self_collision.SelfCollision`).
     """
 
     METHODS = METHODS
@@ -110,6 +129,7 @@ class Simulator:
         layout: str = "auto",
         integrator: str = "verlet",
         iterations: int | None = None,
+        self_collision: bool = False,
     ):
         self.model = model
         self.device = model.device
@@ -122,6 +142,8 @@ class Simulator:
         self.solver = make_solver(
             method, model, self.control, integrator=integrator, deterministic=deterministic, **options
         )
+        _add_passes(self.solver, model)
+        _add_self_collision(self.solver, model, self.control, self_collision)
         self.states = [model.state(), model.state()]
         self.cur = 0
         self.frame = 0
@@ -168,6 +190,7 @@ class Simulator:
             deterministic=sim.deterministic,
             integrator=sim.integrator,
             iterations=sim.iterations,
+            self_collision=sim.self_collision,
         )
         if scene.batch is not None and scene.batch.vary:
             if worlds != scene.batch.count:

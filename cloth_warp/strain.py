@@ -1,0 +1,119 @@
+"""Strain limiting (Provot 1995), for near-inextensible fabric in either integrator.
+
+A cloth with ``max_strain`` (e.g. 0.01) has every structural edge (grid neighbours, mesh edges) held within that
+fraction of its rest length, stretched or compressed. After every substep the pass runs ``sweeps`` Gauss-Seidel
+sweeps over the edges, colour by colour, over-relaxed (``kernels/strain.py``); after the last substep of a frame
+(or every substep, with ``sweeps`` < 0) it sweeps on until no edge that can move is past its bound, so the
+guarantee holds at the end of every frame. That loop runs on the device (``wp.capture_while``: a conditional node
+inside the frame's CUDA graph), capped at ``max_rounds`` rounds of ``ROUND_SWEEPS`` sweeps; frames that reach the
+cap are counted (:attr:`StrainLimit.capped_frames`).
+
+A correction moves positions and removes the edge's relative velocity past the bound: the stretch goes and its
+velocity with it. Pinned particles never move; an edge between two pinned particles is left as it is.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+from cloth_warp.kernels import strain
+from cloth_warp.kernels.strain import StrainEdges
+from cloth_warp.solvers.base import StepPass
+
+SWEEPS_PER_SUBSTEP = {"implicit": 8}
+"""Sweeps after each substep before the last of a frame, per solver (others: 1). The end-of-frame loop makes the
+guarantee; these keep its work small. An implicit step of a frame stretches far more than an explicit substep,
+and its few substeps make more sweeps cheap: with 1, a 32^2 sheet hung from two corners (ke 50 N/m, 27% strain
+unlimited) needed up to 2,000 rounds at the end of a frame; with 8, at most 1,329."""
+ROUND_SWEEPS = 4
+"""Sweeps between two checks of the end-of-frame loop."""
+MAX_ROUNDS = 2000
+"""Rounds of the end-of-frame loop at most (8,000 sweeps)."""
+
+
+class StrainLimit(StepPass):
+    """Holds the model's strain-limited edges within their bounds."""
+
+    name = "strain_limit"
+
+    def __init__(self, model, *, sweeps: int = 1, max_rounds: int = MAX_ROUNDS):
+        pairs, colour, rest, limit = model.strain_edges
+        d = model.device
+        self.worlds = model.world_count
+        self.sweeps = int(sweeps)
+        self.max_rounds = int(max_rounds)
+        e = StrainEdges()
+        e.a = wp.array(pairs[:, 0], dtype=int, device=d)
+        e.b = wp.array(pairs[:, 1], dtype=int, device=d)
+        e.rest = wp.array(rest, dtype=float, device=d)
+        e.limit = wp.array(limit, dtype=float, device=d)
+        e.particles = model.particles_per_world
+        self.edges = e
+        self.edge_count = len(pairs)
+        bounds = np.concatenate([[0], np.cumsum(np.bincount(colour))])
+        self.colors = [(int(a), int(b - a)) for a, b in zip(bounds[:-1], bounds[1:], strict=True) if b > a]
+        self.violated = wp.zeros(1, dtype=int, device=d)
+        self.go = wp.zeros(1, dtype=int, device=d)
+        self.rounds = wp.zeros(2, dtype=int, device=d)
+        """Rounds of the last end-of-frame loop, and frames that ended at the cap so far."""
+
+    def kernels(self):
+        return [strain]
+
+    def sweep(self, control, state):
+        for start, count in self.colors:
+            wp.launch(
+                strain.limit_strain_color,
+                dim=count * self.worlds,
+                inputs=[self.edges, start, count, control.params.inv_mass],
+                outputs=[state.particle_q, state.particle_dq],
+                device=state.particle_q.device,
+            )
+
+    def _check(self, control, state):
+        d = state.particle_q.device
+        wp.launch(
+            strain.find_violation,
+            dim=self.edge_count * self.worlds,
+            inputs=[self.edges, self.edge_count, state.particle_q, control.params.inv_mass],
+            outputs=[self.violated],
+            device=d,
+        )
+        counters = [self.violated, self.rounds, self.max_rounds]
+        wp.launch(strain.continue_sweeps, dim=1, inputs=counters, outputs=[self.go], device=d)
+
+    def _round(self, control, state):
+        for _ in range(ROUND_SWEEPS):
+            self.sweep(control, state)
+        self._check(control, state)
+
+    def apply(self, state_in, state_out, control, dt, alpha):
+        if alpha < 1.0 and self.sweeps >= 0:
+            for _ in range(self.sweeps):
+                self.sweep(control, state_out)
+            return
+        # The frame's last substep: sweep until every edge is within its bound (checked first: a frame that is
+        # already within costs one check).
+        wp.launch(strain.begin_rounds, dim=1, inputs=[self.rounds], device=self.rounds.device)
+        self._check(control, state_out)
+        wp.capture_while(self.go, self._round, control=control, state=state_out)
+
+    @property
+    def capped_frames(self) -> int:
+        """Frames so far whose end-of-frame loop reached its cap with an edge still past its bound."""
+        return int(self.rounds.numpy()[1])
+
+    @property
+    def last_rounds(self) -> int:
+        """Rounds (checks) the last frame's end-of-frame loop took."""
+        return int(self.rounds.numpy()[0])
+
+
+def max_strain(q: np.ndarray, model) -> float:
+    """The largest ``| |x_a - x_b| / rest - 1 |`` over every world's strain-limited edges at positions ``q``
+    (numpy, shape (particle_count, 3)): what the guarantee is about, computed on the host."""
+    pairs, _, rest, _ = model.strain_edges
+    x = np.asarray(q, np.float64).reshape(model.world_count, model.particles_per_world, 3)
+    length = np.linalg.norm(x[:, pairs[:, 1]] - x[:, pairs[:, 0]], axis=2)
+    return float(np.abs(length / rest - 1.0).max())

@@ -1,0 +1,122 @@
+"""Strain limiting kernels (Provot 1995): structural edges pulled back within a strain bound by position
+correction, one edge colour at a time (a colour is a matching: no two of its edges share a particle, so its
+corrections are independent and the sweep is a deterministic Gauss-Seidel pass).
+
+A correction moves ``q`` (so the start of the substep ``q - dq`` moves with it) and removes the edge's relative
+velocity past the bound from ``dq``: the stretch goes and its velocity with it, without the correction itself
+becoming a velocity.
+"""
+
+import warp as wp
+
+wp.set_module_options({"enable_backward": False})
+
+
+@wp.struct
+class StrainEdges:
+    """World 0's limited edges sorted by colour; world ``w``'s particles are these plus ``w * particles``."""
+
+    a: wp.array[int]
+    b: wp.array[int]
+    rest: wp.array[float]
+    """Rest length [m]."""
+    limit: wp.array[float]
+    """Largest strain ``| |x_a - x_b| / rest - 1 |`` allowed."""
+    particles: int
+    """Particles per world."""
+
+
+# Each correction aims this far inside the bound, so that the sweeps end in a finite number instead of
+# approaching the bound asymptotically; the check accepts the bound itself.
+AIM = 0.95
+ACTIVE = wp.constant(0.97)
+"""An edge past ``ACTIVE`` times its bound is corrected (to ``AIM`` times it, its velocity past it removed), and the
+end-of-frame loop runs until none is: edges near the bound stop stretching before they reach it, and an edge
+within ``ACTIVE`` is never touched (so extra sweeps leave a converged batch copy exactly as it is)."""
+# Successive over-relaxation of the corrections: a sweep of plain projections (1.0) moves a stretch along a chain
+# of edges like diffusion; over-relaxed, the end-of-frame loop of a 16^2 hanging sheet took 5-6 rounds instead of
+# 29-31 (1.5: 10-12).
+OMEGA = wp.constant(1.8)
+
+
+@wp.kernel
+def limit_strain_color(
+    edges: StrainEdges,
+    start: int,
+    count: int,
+    inv_mass: wp.array[float],
+    q: wp.array[wp.vec3],
+    dq: wp.array[wp.vec3],
+):
+    tid = wp.tid()
+    world = tid // count
+    e = start + tid - world * count
+    base = world * edges.particles
+    pa = base + edges.a[e]
+    pb = base + edges.b[e]
+    d = q[pb] - q[pa]
+    length = wp.length(d)
+    rest = edges.rest[e]
+    limit = edges.limit[e]
+    if length <= 0.0 or wp.abs(length - rest) <= rest * limit * ACTIVE:
+        return
+    wa = inv_mass[pa]
+    wb = inv_mass[pb]
+    w = wa + wb
+    if w <= 0.0:
+        return
+    n = d / length
+    target = wp.clamp(length, rest * (1.0 - AIM * limit), rest * (1.0 + AIM * limit))
+    corr = n * (OMEGA * (length - target) / w)
+    # The edge's relative displacement over the substep along n, where it moves further past the bound, is
+    # removed (an inelastic impulse); the position correction itself is not turned into velocity, which would
+    # throw the particles apart when a correction is large against one substep's motion.
+    rel = wp.dot(dq[pb] - dq[pa], n)
+    if (length > rest and rel < 0.0) or (length < rest and rel > 0.0):
+        rel = 0.0
+    imp = n * (rel / w)
+    q[pa] = q[pa] + corr * wa
+    dq[pa] = dq[pa] + imp * wa
+    q[pb] = q[pb] - corr * wb
+    dq[pb] = dq[pb] - imp * wb
+
+
+@wp.kernel
+def find_violation(
+    edges: StrainEdges,
+    count: int,
+    q: wp.array[wp.vec3],
+    inv_mass: wp.array[float],
+    violated: wp.array[int],
+):
+    """Sets ``violated[0]`` to 1 when an edge that can move is past its bound (integer atomics: deterministic)."""
+    tid = wp.tid()
+    world = tid // count
+    e = tid - world * count
+    base = world * edges.particles
+    pa = base + edges.a[e]
+    pb = base + edges.b[e]
+    rest = edges.rest[e]
+    if wp.abs(wp.length(q[pb] - q[pa]) - rest) > rest * edges.limit[e] * ACTIVE:
+        if inv_mass[pa] + inv_mass[pb] > 0.0:
+            wp.atomic_max(violated, 0, 1)
+
+
+@wp.kernel
+def begin_rounds(rounds: wp.array[int]):
+    rounds[0] = 0
+
+
+@wp.kernel
+def continue_sweeps(violated: wp.array[int], sweeps: wp.array[int], max_sweeps: int, go: wp.array[int]):
+    """The loop's condition: another round while an edge is past its bound and the round cap is not reached;
+    ``sweeps[1]`` counts the frames that ended at the cap with an edge still past it."""
+    sweeps[0] = sweeps[0] + 1
+    more = violated[0] != 0
+    violated[0] = 0
+    if more and sweeps[0] < max_sweeps:
+        go[0] = 1
+    else:
+        go[0] = 0
+        if more:
+            sweeps[1] = sweeps[1] + 1

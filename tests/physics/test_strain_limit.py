@@ -1,0 +1,122 @@
+"""Strain limiting (``Cloth.max_strain``): every structural edge within the bound at the end of every frame, in
+both integrators. The strain is measured here from the positions with numpy (edge lengths over rest lengths of
+the rest shape), independently of the kernels' own check."""
+
+import numpy as np
+import pytest
+
+import cloth_warp as cw
+from cloth_warp.builder import structural_edges
+
+LIMIT = 0.01
+TOL = 2e-5
+"""Float32 positions: a 1% bound on edges of ~3 cm is checked to 2e-5 in strain (0.6 micrometres)."""
+SOFT = dict(stretch=cw.Springs(ke=50.0, kd=0.1), shear=cw.Springs(ke=50.0, kd=0.1), bend=cw.Springs(ke=0.1, kd=0.0))
+
+
+def _hanging(max_strain, *, n=12, pin="top-edge", integrator="verlet", worlds=1, method="auto"):
+    cloth = cw.Cloth(
+        name="c", resolution=(n, n), size=(0.4, 0.4), center=(0.0, 1.0, 0.0), orientation="xy", pin=pin,
+        mass=0.1, max_strain=max_strain, **SOFT,
+    )  # fmt: skip
+    scene = cw.Scene(simulation=cw.Simulation(integrator=integrator), cloths=[cloth])
+    return cw.Simulator.from_scene(scene, device="cpu", worlds=worlds, method=method)
+
+
+def _grid_edges(n):
+    idx = np.arange(n * n).reshape(n, n)
+    return np.concatenate(
+        [np.stack([idx[:, :-1].ravel(), idx[:, 1:].ravel()], 1), np.stack([idx[:-1].ravel(), idx[1:].ravel()], 1)]
+    )
+
+
+def _strain(q, q0, edges):
+    length = np.linalg.norm(q[edges[:, 1]] - q[edges[:, 0]], axis=1)
+    rest = np.linalg.norm(q0[edges[:, 1]] - q0[edges[:, 0]], axis=1)
+    return np.abs(length / rest - 1.0)
+
+
+@pytest.mark.parametrize("integrator", ["verlet", "implicit"])
+def test_every_frame_within_the_bound(integrator):
+    free, limited = _hanging(None, integrator=integrator), _hanging(LIMIT, integrator=integrator)
+    q0 = limited.positions().astype(np.float64)
+    edges = _grid_edges(12)
+    worst_free = worst = 0.0
+    for _ in range(40):
+        free.step()
+        limited.step()
+        worst_free = max(worst_free, _strain(free.positions(), q0, edges).max())
+        worst = max(worst, _strain(limited.positions(), q0, edges).max())
+    assert worst_free > 3 * LIMIT  # the soft cloth stretches well past 1% without the limit: the test can fail
+    assert worst <= LIMIT + TOL
+    assert limited.solver.passes[0].capped_frames == 0
+    q = limited.positions()
+    pinned = limited.model.pinned
+    np.testing.assert_array_equal(q[pinned], q0[pinned].astype(np.float32))  # pins never move
+
+
+def test_two_corners_explicit():
+    """Hung from two corners the stress concentrates at the pins: the hard case for the sweeps."""
+    sim = _hanging(LIMIT, pin="top-corners")
+    q0 = sim.positions().astype(np.float64)
+    edges = _grid_edges(12)
+    for _ in range(30):
+        sim.step()
+        assert _strain(sim.positions(), q0, edges).max() <= LIMIT + TOL
+    assert sim.solver.passes[0].capped_frames == 0
+
+
+def test_deterministic_and_batch_isolated():
+    """Copy 1 falls under twice the gravity, so the end-of-frame loop runs as long as it needs; copy 0 gets the
+    extra sweeps too, and they must leave it exactly as it is alone (an edge within its bound is not touched)."""
+    batch, alone = _hanging(LIMIT, worlds=2), _hanging(LIMIT)
+    batch.set("simulation.gravity", (0.0, -19.6, 0.0), world=1)
+    for s in (batch, alone):
+        s.step(10)
+    q = batch.positions()
+    np.testing.assert_array_equal(q[0], alone.positions())
+    assert not np.array_equal(q[1], q[0])
+    again = _hanging(LIMIT)
+    again.step(10)
+    np.testing.assert_array_equal(again.positions(), alone.positions())
+
+
+def test_mesh_edges_coloured_as_a_matching_and_limited():
+    n = 8
+    x = cw.builder.grid_vertices((n, n), (0.4, 0.4), (0.0, 1.0, 0.0), "xy")
+    tris = cw.builder.grid_triangles((n, n), "xy")
+    pairs, colour = structural_edges(x, tris, None)
+    assert len(pairs) == len({tuple(sorted(p)) for p in pairs.tolist()})  # each edge once
+    for c in np.unique(colour):
+        ends = pairs[colour == c].ravel()
+        assert len(ends) == len(np.unique(ends))  # a colour shares no particle: its corrections are independent
+    cloth = cw.Cloth(name="m", vertices=x, faces=tris, pin=[[k] for k in range(n * (n - 1), n * n)], mass=0.1,
+                     max_strain=LIMIT, **SOFT)  # fmt: skip
+    sim = cw.Simulator.from_scene(cw.Scene(cloths=[cloth]), device="cpu")
+    q0 = sim.positions().astype(np.float64)
+    for _ in range(20):
+        sim.step()
+        assert _strain(sim.positions(), q0, pairs).max() <= LIMIT + TOL
+
+
+def test_grid_colours_are_a_matching():
+    pairs, colour = structural_edges(None, None, (5, 4))
+    assert len(pairs) == 4 * 4 + 3 * 5
+    for c in range(4):
+        ends = pairs[colour == c].ravel()
+        assert len(ends) == len(np.unique(ends))
+
+
+@pytest.mark.parametrize("value", [0.0, 1.0, -0.01, "1%"])
+def test_bad_max_strain_names_the_field(value):
+    with pytest.raises(cw.SceneError, match="max_strain"):
+        cw.Cloth(name="c", max_strain=value)
+
+
+def test_from_toml(tmp_path):
+    path = tmp_path / "s.toml"
+    path.write_text('[[cloth]]\nname = "sheet"\nresolution = [6, 6]\npin = "top-edge"\nmax_strain = 0.02\n')
+    scene = cw.load_scene(str(path))
+    assert scene.cloths[0].max_strain == 0.02
+    sim = cw.Simulator.from_scene(scene, device="cpu")
+    assert [p.name for p in sim.solver.passes] == ["strain_limit"]
