@@ -209,6 +209,7 @@ class SerialSolver(_ExplicitSolver):
         # The recorded frame launch, by (starting state, other state, substeps): packing its arguments (five
         # structs and five arrays) took 0.14 ms of a 1.4 ms frame at 32^2.
         self._launches: dict = {}
+        self._stepper: GatherSolver | None = None
 
     def step(self, state_in, state_out, control, dt, alpha):
         """One substep, used only while the solver has passes (its frame kernel cannot stop between substeps):
