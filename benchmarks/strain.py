@@ -5,7 +5,7 @@
 The cloth is ``benchmarks.implicit``'s demo cloth (1 m, 0.2 kg, ke 400/200/10, pinned at two corners, over a
 sphere and the floor, 60 fps, ``substeps = "auto"``). For each size and integrator, after one warm-up frame, both
 simulators run ``--seconds`` of simulated time, interleaved over ``--rounds`` rounds; the record has the wall
-time per simulated second of each, their ratio (``cost``: limited over free), the largest structural strain at
+time per simulated second of each, their ratio (``cost``: limited over free), the largest structural stretch at
 the end of every frame of the limited run (host numpy, from the positions) and of the free one, the rounds of
 the limited run's last end-of-frame loop, and how many frames reached the loop's cap. Reported, never asserted.
 """
@@ -18,8 +18,20 @@ import statistics
 import sys
 import time
 
-from benchmarks.implicit import FPS, max_strain, scene
+import numpy as np
+
+from benchmarks.implicit import FPS, scene
 from benchmarks.run import _write
+
+
+def max_strain(q: np.ndarray, n: int) -> float:
+    """The largest stretch ``length / rest - 1`` of the structural springs of an n x n, 1 m sheet (what
+    ``max_strain`` bounds; compression is not limited)."""
+    g = q.reshape(n, n, 3).astype(np.float64)
+    rest = 1.0 / (n - 1)
+    a = np.linalg.norm(g[:, 1:] - g[:, :-1], axis=-1)
+    b = np.linalg.norm(g[1:, :] - g[:-1, :], axis=-1)
+    return float(max(a.max(), b.max()) / rest - 1.0)
 
 
 def _sim(device, n, integrator, limit):

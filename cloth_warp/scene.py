@@ -195,8 +195,8 @@ class Cloth:
     thickness: float = 0.005
     """Collision distance kept between particles and colliders [m]."""
     max_strain: float | None = None
-    """Strain limiting: every structural spring (grid neighbours, mesh edges) is kept within this fraction of its
-    rest length, stretched or compressed, at the end of every frame (``0.01``: 1%); None: no limit."""
+    """Strain limiting: no structural spring (grid neighbours, mesh edges) is stretched past this fraction of its
+    rest length at the end of every frame (``0.01``: 1%; compression is left to buckling); None: no limit."""
     velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
     """Initial velocity of every free particle [m/s]."""
     mesh: str | None = None

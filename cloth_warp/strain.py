@@ -1,7 +1,8 @@
 """Strain limiting (Provot 1995), for near-inextensible fabric in either integrator.
 
 A cloth with ``max_strain`` (e.g. 0.01) has every structural edge (grid neighbours, mesh edges) held within that
-fraction of its rest length, stretched or compressed. After every substep the pass runs ``sweeps`` Gauss-Seidel
+fraction of its rest length: stretched no further (compressed, fabric buckles; limiting that too fought the folds
+of a crumpling cloth and left the sweeps cycling). After every substep the pass runs ``sweeps`` Gauss-Seidel
 sweeps over the edges, colour by colour, over-relaxed (``kernels/strain.py``); after the last substep of a frame
 (or every substep, with ``sweeps`` < 0) it sweeps on until no edge that can move is past its bound, so the
 guarantee holds at the end of every frame. That loop runs on the device (``wp.capture_while``: a conditional node
@@ -111,9 +112,9 @@ class StrainLimit(StepPass):
 
 
 def max_strain(q: np.ndarray, model) -> float:
-    """The largest ``| |x_a - x_b| / rest - 1 |`` over every world's strain-limited edges at positions ``q``
+    """The largest stretch ``|x_a - x_b| / rest - 1`` over every world's strain-limited edges at positions ``q``
     (numpy, shape (particle_count, 3)): what the guarantee is about, computed on the host."""
     pairs, _, rest, _ = model.strain_edges
     x = np.asarray(q, np.float64).reshape(model.world_count, model.particles_per_world, 3)
     length = np.linalg.norm(x[:, pairs[:, 1]] - x[:, pairs[:, 0]], axis=2)
-    return float(np.abs(length / rest - 1.0).max())
+    return float((length / rest - 1.0).max())

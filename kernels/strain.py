@@ -21,7 +21,7 @@ class StrainEdges:
     rest: wp.array[float]
     """Rest length [m]."""
     limit: wp.array[float]
-    """Largest strain ``| |x_a - x_b| / rest - 1 |`` allowed."""
+    """Largest stretch ``|x_a - x_b| / rest - 1`` allowed."""
     particles: int
     """Particles per world."""
 
@@ -58,7 +58,7 @@ def limit_strain_color(
     length = wp.length(d)
     rest = edges.rest[e]
     limit = edges.limit[e]
-    if length <= 0.0 or wp.abs(length - rest) <= rest * limit * ACTIVE:
+    if length <= 0.0 or length - rest <= rest * limit * ACTIVE:
         return
     wa = inv_mass[pa]
     wb = inv_mass[pb]
@@ -66,14 +66,14 @@ def limit_strain_color(
     if w <= 0.0:
         return
     n = d / length
-    target = wp.clamp(length, rest * (1.0 - AIM * limit), rest * (1.0 + AIM * limit))
-    corr = n * (OMEGA * (length - target) / w)
+    target = rest * (1.0 + AIM * limit)
+    # Over-relaxed, but never past the rest length: a large stretch over-corrected would become a compression.
+    corr = n * (wp.min(OMEGA * (length - target), length - rest) / w)
     # The edge's relative displacement over the substep along n, where it moves further past the bound, is
     # removed (an inelastic impulse); the position correction itself is not turned into velocity, which would
     # throw the particles apart when a correction is large against one substep's motion.
     rel = wp.dot(dq[pb] - dq[pa], n)
-    if (length > rest and rel < 0.0) or (length < rest and rel > 0.0):
-        rel = 0.0
+    rel = wp.max(rel, 0.0)
     imp = n * (rel / w)
     q[pa] = q[pa] + corr * wa
     dq[pa] = dq[pa] + imp * wa
@@ -97,7 +97,7 @@ def find_violation(
     pa = base + edges.a[e]
     pb = base + edges.b[e]
     rest = edges.rest[e]
-    if wp.abs(wp.length(q[pb] - q[pa]) - rest) > rest * edges.limit[e] * ACTIVE:
+    if wp.length(q[pb] - q[pa]) - rest > rest * edges.limit[e] * ACTIVE:
         if inv_mass[pa] + inv_mass[pb] > 0.0:
             wp.atomic_max(violated, 0, 1)
 

@@ -1,5 +1,5 @@
-"""Strain limiting (``Cloth.max_strain``): every structural edge within the bound at the end of every frame, in
-both integrators. The strain is measured here from the positions with numpy (edge lengths over rest lengths of
+"""Strain limiting (``Cloth.max_strain``): no structural edge stretched past the bound at the end of every frame,
+in both integrators. The strain is measured here from the positions with numpy (edge lengths over rest lengths of
 the rest shape), independently of the kernels' own check."""
 
 import numpy as np
@@ -33,7 +33,7 @@ def _grid_edges(n):
 def _strain(q, q0, edges):
     length = np.linalg.norm(q[edges[:, 1]] - q[edges[:, 0]], axis=1)
     rest = np.linalg.norm(q0[edges[:, 1]] - q0[edges[:, 0]], axis=1)
-    return np.abs(length / rest - 1.0)
+    return length / rest - 1.0  # stretch; compression (negative) is left to buckling
 
 
 @pytest.mark.parametrize("integrator", ["verlet", "implicit"])
