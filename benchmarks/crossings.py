@@ -72,12 +72,12 @@ def _fabric(fabric: str) -> dict:
     return dict(material=fabric)
 
 
-def _grid_sheet(fabric, name, center, orientation="xz", velocity=(0.0, 0.0, 0.0)):
+def _grid_sheet(fabric, name, center, orientation="xz", velocity=(0.0, 0.0, 0.0), resolution=RESOLUTION):
     import cloth_warp as cw
 
     return cw.Cloth(
         name=name,
-        resolution=(RESOLUTION, RESOLUTION),
+        resolution=(resolution, resolution),
         size=(SIZE, SIZE),
         center=center,
         orientation=orientation,
@@ -92,12 +92,12 @@ def _rotation_z(degrees):
     return np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
 
 
-def _tilted_sheet(fabric, name, center, degrees, velocity):
+def _tilted_sheet(fabric, name, center, degrees, velocity, resolution=RESOLUTION):
     """A horizontal grid sheet (the builder's vertices and triangles) rotated by ``degrees`` about z, as a mesh."""
     import cloth_warp as cw
     from cloth_warp.builder import grid_triangles, grid_vertices
 
-    res = (RESOLUTION, RESOLUTION)
+    res = (resolution, resolution)
     vertices = grid_vertices(res, (SIZE, SIZE), (0.0, 0.0, 0.0), "xz") @ _rotation_z(degrees).T + center
     faces = grid_triangles(res, "xz").astype(np.int64)
     if fabric == "springs":  # a mesh has no shear springs: its diagonals are edges (stretch)
@@ -107,36 +107,52 @@ def _tilted_sheet(fabric, name, center, degrees, velocity):
     return cw.Cloth(name=name, vertices=vertices, faces=faces, velocity=velocity, thickness=THICKNESS, **model)
 
 
-def scenes(frames: int, fabric: str = "cotton") -> dict:
+def scenes(
+    frames: int,
+    fabric: str = "cotton",
+    *,
+    resolution: int = RESOLUTION,
+    self_collision: bool = False,
+    integrator: str = "verlet",
+    substeps="auto",
+) -> dict:
+    """The scenes by name; ``resolution`` particles along each side of every sheet, the simulation's
+    ``self_collision``, ``integrator`` and ``substeps``."""
     import cloth_warp as cw
 
     def make(cloths, spheres=()):
+        simulation = cw.Simulation(
+            fps=60, frames=frames, substeps=substeps, drag=0.2, self_collision=self_collision, integrator=integrator
+        )
         return cw.Scene(
-            simulation=cw.Simulation(fps=60, frames=frames, substeps="auto", drag=0.2),
+            simulation=simulation,
             cloths=cloths,
             spheres=list(spheres),
             planes=[cw.Plane(point=(0.0, 0.0, 0.0), normal=(0.0, 1.0, 0.0), friction=0.5)],
         )
 
+    res = resolution
     half = 0.5 * SIZE
     normal = _rotation_z(TILT_DEG) @ np.array([0.0, 1.0, 0.0])
     low = np.array([0.0, half * np.sin(np.radians(TILT_DEG)) + 0.03, 0.0])  # lower edge 3 cm up
     return {
-        "fold": make([_grid_sheet(fabric, "sheet", (0.0, half + 0.03, 0.0), "xy", velocity=(0.0, 0.0, 0.4))]),
+        "fold": make(
+            [_grid_sheet(fabric, "sheet", (0.0, half + 0.03, 0.0), "xy", velocity=(0.0, 0.0, 0.4), resolution=res)]
+        ),
         "stack": make(
             [
-                _grid_sheet(fabric, "lower", (0.0, 0.30, 0.0)),
-                _grid_sheet(fabric, "upper", (0.1, 0.30 + GAP, 0.05)),
+                _grid_sheet(fabric, "lower", (0.0, 0.30, 0.0), resolution=res),
+                _grid_sheet(fabric, "upper", (0.1, 0.30 + GAP, 0.05), resolution=res),
             ]
         ),
         "stack_tilted": make(
             [
-                _tilted_sheet(fabric, "lower", low, TILT_DEG, (-0.3, 0.0, 0.0)),
-                _tilted_sheet(fabric, "upper", low + GAP * normal + [0.0, 0.0, 0.03], TILT_DEG, (-0.3, 0.0, 0.0)),
+                _tilted_sheet(fabric, "lower", low, TILT_DEG, (-0.3, 0.0, 0.0), res),
+                _tilted_sheet(fabric, "upper", low + GAP * normal + [0.0, 0.0, 0.03], TILT_DEG, (-0.3, 0.0, 0.0), res),
             ]
         ),
         "sphere": make(
-            [_grid_sheet(fabric, "sheet", (0.0, 0.30, 0.0))],
+            [_grid_sheet(fabric, "sheet", (0.0, 0.30, 0.0), resolution=res)],
             spheres=[cw.Sphere(center=(0.0, 0.1, 0.0), radius=0.1, friction=0.4)],
         ),
     }

@@ -1,0 +1,576 @@
+"""Self-collision and cloth-cloth collision within each batch copy (``cloth_warp/self_collision.py``).
+
+Primitives are a world's triangles and edges; contacts are vertex-triangle (VT) and edge-edge (EE) pairs that
+share no vertex. Detection, every few substeps, finds each pair closer than the detection range ``rd`` with
+one grouped ``wp.HashGrid`` over the vertices (group = batch copy, so copies at the same coordinates never see
+each other): a triangle is listed under one owner vertex, an edge under one owner vertex, and a query of radius
+``rd`` plus the longest edge around a vertex (``rd`` plus 1.5 of it around an edge's midpoint) meets the owner
+of every primitive within ``rd``. Each vertex keeps its nearest ``capacity`` VT pairs and each edge its nearest
+``capacity`` EE pairs (ties broken by index, so the lists do not depend on query order).
+
+The guarantee (the conservative bound of VBD, Chen et al. 2024). A pair moves linearly within a substep; if
+every member of a pair at distance ``d`` moves by less than ``d / 2``, their distance stays positive, so the
+pair cannot cross. Each substep, every vertex's displacement is limited to ``gamma`` (< 1/2) times
+
+- ``near``: the least substep-start distance of the listed pairs it belongs to, and
+- ``far`` (accumulated since the detection): the least detection-time distance of the pairs it belongs to
+  that are *not* listed (``rd`` for all pairs never found, less where a list overflowed): its position stays
+  within ``gamma * far`` of where it was at detection.
+
+A displacement over the bound is scaled back, and the part removed is removed from ``dq`` too. Proximity
+response pushes listed pairs closer than their thickness apart along the normal of the substep's start (split
+by the pair's barycentric weights and inverse masses), removes their approaching relative velocity and, up to
+``friction`` times the push, their tangential slip. Corrections are summed in 32.32 fixed point with integer
+atomics, which are exact and so independent of thread order: results are bitwise deterministic on CUDA too.
+Bounds use float ``atomic_min``, also order independent.
+"""
+
+import warp as wp
+
+from .params import Params
+
+wp.set_module_options({"enable_backward": False})
+
+FIXED_POINT = 4294967296.0
+"""Fixed-point units per metre of the correction sums (2^32: resolution 2.3e-10 m, range 2e9 m)."""
+FAR = 1.0e30
+
+
+@wp.struct
+class Topology:
+    """World 0's triangles and edges (local particle indices); every copy reads them with its own offset."""
+
+    tri: wp.array[wp.vec3i]
+    """Triangle vertices, shape (triangles_per_world,)."""
+    tri_offsets: wp.array[int]
+    """Triangles owned by each vertex: rows of ``tri_owned``, shape (particles_per_world + 1,)."""
+    tri_owned: wp.array[int]
+    edge: wp.array[wp.vec2i]
+    """Edge vertices, shape (edges_per_world,)."""
+    rest: wp.array[wp.vec3]
+    """Rest positions [m], shape (particles_per_world,): pairs closer than their thickness at rest are excluded."""
+    cloth: wp.array[int]
+    """Cloth of each vertex, shape (particles_per_world,)."""
+    particles_per_world: int
+    edges_per_world: int
+
+
+@wp.struct
+class Contacts:
+    """Candidate lists, bounds and correction sums (scratch of the pass)."""
+
+    vt_count: wp.array[int]
+    """Listed VT pairs per vertex, shape (particle_count,)."""
+    vt_tri: wp.array2d[int]
+    """Their triangles (local), shape (particle_count, capacity)."""
+    vt_dist: wp.array2d[float]
+    """Their distances at detection [m] (the list's order key)."""
+    ee_count: wp.array[int]
+    """Listed EE pairs per edge (the other edge's index is larger), shape (edge_count,)."""
+    ee_edge: wp.array2d[int]
+    ee_dist: wp.array2d[float]
+    far: wp.array[float]
+    """Least detection-time distance [m] of the unlisted pairs of each vertex, shape (particle_count,)."""
+    near: wp.array[float]
+    """Least substep-start distance [m] of the listed pairs of each vertex (reset each substep)."""
+    q_det: wp.array[wp.vec3]
+    """Positions at the last detection [m]."""
+    acc_q: wp.array2d[wp.int64]
+    """Position corrections, fixed point, shape (particle_count, 3)."""
+    acc_dq: wp.array2d[wp.int64]
+    """Displacement corrections, fixed point, shape (particle_count, 3)."""
+    acc_n: wp.array[int]
+    """Contacts that corrected each vertex (Jacobi averaging)."""
+    lmax: wp.array[float]
+    """Longest edge at the last detection [m], shape (1,) (all copies: it only widens queries)."""
+    rd: wp.array[float]
+    """Detection range [m] of each copy, shape (world_count,): its thickest particle's times ``range_factor``."""
+
+
+@wp.func
+def triangle_barycentric(p: wp.vec3, a: wp.vec3, b: wp.vec3, c: wp.vec3):
+    """Barycentric weights of the point of triangle ``abc`` closest to ``p`` (Ericson, Real-Time Collision
+    Detection 5.1.5)."""
+    ab = b - a
+    ac = c - a
+    ap = p - a
+    d1 = wp.dot(ab, ap)
+    d2 = wp.dot(ac, ap)
+    if d1 <= 0.0 and d2 <= 0.0:
+        return wp.vec3(1.0, 0.0, 0.0)
+    bp = p - b
+    d3 = wp.dot(ab, bp)
+    d4 = wp.dot(ac, bp)
+    if d3 >= 0.0 and d4 <= d3:
+        return wp.vec3(0.0, 1.0, 0.0)
+    vc = d1 * d4 - d3 * d2
+    if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
+        v = d1 / (d1 - d3)
+        return wp.vec3(1.0 - v, v, 0.0)
+    cp = p - c
+    d5 = wp.dot(ab, cp)
+    d6 = wp.dot(ac, cp)
+    if d6 >= 0.0 and d5 <= d6:
+        return wp.vec3(0.0, 0.0, 1.0)
+    vb = d5 * d2 - d1 * d6
+    if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
+        w = d2 / (d2 - d6)
+        return wp.vec3(1.0 - w, 0.0, w)
+    va = d3 * d6 - d5 * d4
+    if va <= 0.0 and (d4 - d3) >= 0.0 and (d5 - d6) >= 0.0:
+        w = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+        return wp.vec3(0.0, 1.0 - w, w)
+    total = va + vb + vc
+    if total <= 0.0:  # a degenerate (zero-area) triangle: its first vertex
+        return wp.vec3(1.0, 0.0, 0.0)
+    v = vb / total
+    w = vc / total
+    return wp.vec3(1.0 - v - w, v, w)
+
+
+@wp.func
+def vt_distance(p: wp.vec3, a: wp.vec3, b: wp.vec3, c: wp.vec3):
+    bary = triangle_barycentric(p, a, b, c)
+    return wp.length(p - (a * bary[0] + b * bary[1] + c * bary[2]))
+
+
+@wp.func
+def max4(a: float, b: float, c: float, d: float):
+    return wp.max(wp.max(a, b), wp.max(c, d))
+
+
+@wp.func
+def insert_pair(
+    ids: wp.array2d[int], dists: wp.array2d[float], row: int, count: int, cand: int, dist: float, capacity: int
+):
+    """Adds ``(dist, cand)`` to row ``row`` holding ``count`` entries, keeping the ``capacity`` least by (distance,
+    index). Returns the new count and the pair left out (-1 when none) with its distance."""
+    if count < capacity:
+        ids[row, count] = cand
+        dists[row, count] = dist
+        return count + 1, -1, 0.0
+    worst = wp.int32(0)
+    for k in range(1, capacity):
+        if dists[row, k] > dists[row, worst] or (dists[row, k] == dists[row, worst] and ids[row, k] > ids[row, worst]):
+            worst = k
+    wd = dists[row, worst]
+    wi = ids[row, worst]
+    if dist < wd or (dist == wd and cand < wi):
+        ids[row, worst] = cand
+        dists[row, worst] = dist
+        return count, wi, wd
+    return count, cand, dist
+
+
+@wp.kernel(grid_stride=False)
+def measure_edges(
+    # Model:
+    topo: Topology,
+    # State in:
+    q: wp.array[wp.vec3],
+    # Out:
+    lmax: wp.array[float],
+    mid: wp.array[wp.vec3],
+):
+    """The longest edge (into ``lmax[0]``) and every edge's midpoint (the points of the edges' hash grid)."""
+    tid = wp.tid()
+    w = tid // topo.edges_per_world
+    e = topo.edge[tid - w * topo.edges_per_world]
+    base = w * topo.particles_per_world
+    a = q[base + e[0]]
+    b = q[base + e[1]]
+    wp.atomic_max(lmax, 0, wp.length(b - a))
+    mid[tid] = (a + b) * 0.5
+
+
+@wp.kernel(grid_stride=False)
+def measure_thickness(
+    # Control:
+    params: Params,
+    # Scalars:
+    range_factor: float,
+    # Out:
+    rd: wp.array[float],
+):
+    tid = wp.tid()
+    wp.atomic_max(rd, tid // params.particles_per_world, range_factor * params.radius[tid])
+
+
+@wp.func
+def detection_range(contacts: Contacts, world: int, rd_floor: float):
+    return wp.max(contacts.rd[world], rd_floor)
+
+
+@wp.kernel(grid_stride=False)
+def begin_detection(
+    # Control:
+    params: Params,
+    # State in:
+    q: wp.array[wp.vec3],
+    # Scalars:
+    rd_floor: float,
+    # Out:
+    contacts: Contacts,
+):
+    tid = wp.tid()
+    contacts.far[tid] = detection_range(contacts, tid // params.particles_per_world, rd_floor)
+    contacts.q_det[tid] = q[tid]
+
+
+@wp.kernel(grid_stride=False)
+def detect_vertex_triangle(
+    # Model:
+    topo: Topology,
+    grid: wp.uint64,
+    # Control:
+    params: Params,
+    # State in:
+    q: wp.array[wp.vec3],
+    # Scalars:
+    rd_floor: float,
+    capacity: int,
+    # Out:
+    contacts: Contacts,
+):
+    i = wp.tid()
+    ppw = topo.particles_per_world
+    w = i // ppw
+    rd = detection_range(contacts, w, rd_floor)
+    base = w * ppw
+    l = i - base
+    p = q[i]
+    rp = params.radius[i]
+    count = wp.int32(0)
+    query = wp.hash_grid_query(grid, p, rd + contacts.lmax[0], w)
+    o = wp.int32(0)
+    while wp.hash_grid_query_next(query, o):
+        lo = o - base
+        for k in range(topo.tri_offsets[lo], topo.tri_offsets[lo + 1]):
+            t = topo.tri_owned[k]
+            tv = topo.tri[t]
+            if tv[0] == l or tv[1] == l or tv[2] == l:
+                continue
+            ia = base + tv[0]
+            ib = base + tv[1]
+            ic = base + tv[2]
+            xa = q[ia]
+            xb = q[ib]
+            xc = q[ic]
+            centre = (xa + xb + xc) * (1.0 / 3.0)
+            reach = rd + wp.sqrt(
+                wp.max(wp.length_sq(xa - centre), wp.max(wp.length_sq(xb - centre), wp.length_sq(xc - centre)))
+            )
+            if wp.length_sq(p - centre) > reach * reach:
+                continue
+            d = vt_distance(p, xa, xb, xc)
+            if d >= rd:
+                continue
+            if topo.cloth[l] == topo.cloth[tv[0]]:
+                h = max4(rp, params.radius[ia], params.radius[ib], params.radius[ic])
+                r = topo.rest
+                if vt_distance(r[l], r[tv[0]], r[tv[1]], r[tv[2]]) < h:
+                    continue  # in contact at rest: part of the fabric, not a contact
+            count, out, out_d = insert_pair(contacts.vt_tri, contacts.vt_dist, i, count, t, d, capacity)
+            if out >= 0:
+                ov = topo.tri[out]
+                wp.atomic_min(contacts.far, i, out_d)
+                wp.atomic_min(contacts.far, base + ov[0], out_d)
+                wp.atomic_min(contacts.far, base + ov[1], out_d)
+                wp.atomic_min(contacts.far, base + ov[2], out_d)
+    contacts.vt_count[i] = count
+
+
+@wp.func
+def edges_share_vertex(e: wp.vec2i, f: wp.vec2i):
+    return e[0] == f[0] or e[0] == f[1] or e[1] == f[0] or e[1] == f[1]
+
+
+@wp.kernel(grid_stride=False)
+def detect_edge_edge(
+    # Model:
+    topo: Topology,
+    grid: wp.uint64,
+    # Control:
+    params: Params,
+    # State in:
+    q: wp.array[wp.vec3],
+    # Scalars:
+    rd_floor: float,
+    capacity: int,
+    # Out:
+    contacts: Contacts,
+):
+    """An edge's EE pairs with larger edges; ``grid`` holds the edges' midpoints: two edges within ``rd`` have
+    midpoints within ``rd`` plus the longest edge."""
+    ge = wp.tid()
+    epw = topo.edges_per_world
+    w = ge // epw
+    e = ge - w * epw
+    rd = detection_range(contacts, w, rd_floor)
+    base = w * topo.particles_per_world
+    ev = topo.edge[e]
+    a = q[base + ev[0]]
+    b = q[base + ev[1]]
+    half = 0.5 * wp.length(b - a)
+    he = wp.max(params.radius[base + ev[0]], params.radius[base + ev[1]])
+    count = wp.int32(0)
+    m = (a + b) * 0.5
+    query = wp.hash_grid_query(grid, m, rd + contacts.lmax[0], w)
+    gf = wp.int32(0)
+    while wp.hash_grid_query_next(query, gf):
+        f = gf - w * epw
+        fv = topo.edge[f]
+        if f <= e or edges_share_vertex(ev, fv):
+            continue
+        c = q[base + fv[0]]
+        dd = q[base + fv[1]]
+        # Bounding spheres first: the exact distance costs more than the query.
+        reach = rd + half + 0.5 * wp.length(dd - c)
+        if wp.length_sq(m - (c + dd) * 0.5) > reach * reach:
+            continue
+        st = wp.closest_point_edge_edge(a, b, c, dd, 1.0e-12)
+        d = st[2]
+        if d >= rd:
+            continue
+        if topo.cloth[ev[0]] == topo.cloth[fv[0]]:
+            h = wp.max(he, wp.max(params.radius[base + fv[0]], params.radius[base + fv[1]]))
+            r = topo.rest
+            if wp.closest_point_edge_edge(r[ev[0]], r[ev[1]], r[fv[0]], r[fv[1]], 1.0e-12)[2] < h:
+                continue
+        count, out, out_d = insert_pair(contacts.ee_edge, contacts.ee_dist, ge, count, f, d, capacity)
+        if out >= 0:
+            ov = topo.edge[out]
+            wp.atomic_min(contacts.far, base + ev[0], out_d)
+            wp.atomic_min(contacts.far, base + ev[1], out_d)
+            wp.atomic_min(contacts.far, base + ov[0], out_d)
+            wp.atomic_min(contacts.far, base + ov[1], out_d)
+    contacts.ee_count[ge] = count
+
+
+@wp.func
+def add_fixed(acc: wp.array2d[wp.int64], i: int, x: wp.vec3):
+    wp.atomic_add(acc, i, 0, wp.int64(x[0] * FIXED_POINT))
+    wp.atomic_add(acc, i, 1, wp.int64(x[1] * FIXED_POINT))
+    wp.atomic_add(acc, i, 2, wp.int64(x[2] * FIXED_POINT))
+
+
+@wp.func
+def respond(
+    contacts: Contacts,
+    inv_mass: wp.array[float],
+    idx: wp.vec4i,
+    c: wp.vec4,
+    n: wp.vec3,
+    h: float,
+    friction: float,
+    q: wp.array[wp.vec3],
+    dq: wp.array[wp.vec3],
+):
+    """One contact's correction: members ``idx`` with signed weights ``c`` (the relative position is
+    ``sum c_k q_k``), normal ``n`` from the substep's start, kept ``h`` apart. Adds each member's share."""
+    rel = wp.vec3(0.0)
+    rel_dq = wp.vec3(0.0)
+    wsum = wp.float32(0.0)
+    for k in range(4):
+        rel += q[idx[k]] * c[k]
+        rel_dq += dq[idx[k]] * c[k]
+        wsum += c[k] * c[k] * inv_mass[idx[k]]
+    depth = h - wp.dot(rel, n)
+    if depth <= 0.0 or wsum <= 0.0:
+        return
+    rn = wp.dot(rel_dq, n)
+    x_q = n * depth  # the push moves positions only: penetration never becomes bounce energy
+    x_dq = wp.vec3(0.0)
+    if rn < 0.0:
+        x_dq = -n * rn  # inelastic: the approaching relative motion stops
+    rt = rel_dq - n * rn
+    lt = wp.length(rt)
+    if lt > 0.0:
+        # Friction on the substep's relative slip, at most friction times the normal correction (as collide.py).
+        slip = rt * wp.min(1.0, friction * (depth + wp.max(-rn, 0.0)) / lt)
+        x_q -= slip
+        x_dq -= slip
+    for k in range(4):
+        wk = inv_mass[idx[k]]
+        if wk > 0.0 and c[k] != 0.0:
+            share = c[k] * wk / wsum
+            add_fixed(contacts.acc_q, idx[k], x_q * share)
+            add_fixed(contacts.acc_dq, idx[k], x_dq * share)
+            wp.atomic_add(contacts.acc_n, idx[k], 1)
+
+
+FLOOR = 0.25
+"""A listed pair never comes closer than this fraction of its thickness unless it starts closer (then it
+approaches at most by a factor 1 - GAMMA / 2 a substep): far above float32 rounding, where a pair could cross."""
+
+
+@wp.func
+def note_near(contacts: Contacts, idx: wp.vec4i, d: float, h: float):
+    """Bounds the members' motion by the pair's distance ``d`` less the floor: ``gamma (d - FLOOR h)`` keeps
+    ``d - FLOOR h`` positive, and it never exceeds ``gamma d``, which keeps the pair from crossing."""
+    bound = wp.max(d - FLOOR * h, 0.25 * d)
+    for k in range(4):
+        wp.atomic_min(contacts.near, idx[k], bound)
+
+
+@wp.func
+def vertex_contacts(
+    topo: Topology,
+    contacts: Contacts,
+    params: Params,
+    friction: float,
+    i: int,
+    q_in: wp.array[wp.vec3],
+    q: wp.array[wp.vec3],
+    dq: wp.array[wp.vec3],
+):
+    """The listed VT pairs of vertex ``i``: their substep-start distances bound the members' motion; those
+    closer than their thickness are corrected."""
+    ppw = topo.particles_per_world
+    base = (i // ppw) * ppw
+    p0 = q_in[i]
+    for k in range(contacts.vt_count[i]):
+        tv = topo.tri[contacts.vt_tri[i, k]]
+        idx = wp.vec4i(i, base + tv[0], base + tv[1], base + tv[2])
+        a0 = q_in[idx[1]]
+        b0 = q_in[idx[2]]
+        c0 = q_in[idx[3]]
+        bary = triangle_barycentric(p0, a0, b0, c0)
+        gap = p0 - (a0 * bary[0] + b0 * bary[1] + c0 * bary[2])
+        d = wp.length(gap)
+        r = params.radius
+        h = max4(r[idx[0]], r[idx[1]], r[idx[2]], r[idx[3]])
+        note_near(contacts, idx, d, h)
+        n = wp.vec3(0.0)
+        if d > 1.0e-9:
+            n = gap / d
+        else:  # touching at the start: the triangle's normal, on the vertex's side
+            n = wp.normalize(wp.cross(b0 - a0, c0 - a0))
+            if wp.dot(p0 - a0, n) < 0.0:
+                n = -n
+        respond(contacts, params.inv_mass, idx, wp.vec4(1.0, -bary[0], -bary[1], -bary[2]), n, h, friction, q, dq)
+
+
+@wp.func
+def edge_contacts(
+    topo: Topology,
+    contacts: Contacts,
+    params: Params,
+    friction: float,
+    ge: int,
+    q_in: wp.array[wp.vec3],
+    q: wp.array[wp.vec3],
+    dq: wp.array[wp.vec3],
+):
+    """The listed EE pairs of edge ``ge``, as :func:`vertex_contacts`."""
+    epw = topo.edges_per_world
+    w = ge // epw
+    base = w * topo.particles_per_world
+    ev = topo.edge[ge - w * epw]
+    for k in range(contacts.ee_count[ge]):
+        fv = topo.edge[contacts.ee_edge[ge, k]]
+        idx = wp.vec4i(base + ev[0], base + ev[1], base + fv[0], base + fv[1])
+        a0 = q_in[idx[0]]
+        b0 = q_in[idx[1]]
+        c0 = q_in[idx[2]]
+        d0 = q_in[idx[3]]
+        st = wp.closest_point_edge_edge(a0, b0, c0, d0, 1.0e-12)
+        s = st[0]
+        t = st[1]
+        gap = (a0 + (b0 - a0) * s) - (c0 + (d0 - c0) * t)
+        d = wp.length(gap)
+        r = params.radius
+        h = max4(r[idx[0]], r[idx[1]], r[idx[2]], r[idx[3]])
+        note_near(contacts, idx, d, h)
+        if d <= 1.0e-9:
+            continue  # touching at the start (parallel or crossing edges): the VT pairs around hold them
+        c = wp.vec4(1.0 - s, s, t - 1.0, -t)
+        respond(contacts, params.inv_mass, idx, c, gap / d, h, friction, q, dq)
+
+
+@wp.kernel(grid_stride=False)
+def respond_contacts(
+    # Model:
+    topo: Topology,
+    # Control:
+    params: Params,
+    # State in:
+    q_in: wp.array[wp.vec3],
+    # Scalars:
+    particles: int,
+    friction: float,
+    # Out:
+    contacts: Contacts,
+    q: wp.array[wp.vec3],
+    dq: wp.array[wp.vec3],
+):
+    """Thread ``tid < particles``: a vertex's VT pairs; after them, an edge's EE pairs."""
+    tid = wp.tid()
+    if tid < particles:
+        vertex_contacts(topo, contacts, params, friction, tid, q_in, q, dq)
+    else:
+        edge_contacts(topo, contacts, params, friction, tid - particles, q_in, q, dq)
+
+
+@wp.func
+def fixed_vec(acc: wp.array2d[wp.int64], i: int):
+    return wp.vec3(wp.float32(acc[i, 0]), wp.float32(acc[i, 1]), wp.float32(acc[i, 2])) * (1.0 / FIXED_POINT)
+
+
+@wp.kernel(grid_stride=False)
+def finish_contacts(
+    # Control:
+    params: Params,
+    # State in:
+    q_in: wp.array[wp.vec3],
+    # Scalars:
+    relax: float,
+    gamma: float,
+    clamp: int,
+    # Out:
+    contacts: Contacts,
+    q: wp.array[wp.vec3],
+    dq: wp.array[wp.vec3],
+):
+    """Applies a vertex's averaged corrections (Jacobi), then (``clamp``) limits its substep displacement to
+    ``gamma`` times its nearest listed pair and keeps it within ``gamma * far`` of where detection saw it."""
+    i = wp.tid()
+    n = contacts.acc_n[i]
+    x = q[i]
+    v = dq[i]
+    if n > 0:
+        scale = relax / float(n)
+        x += fixed_vec(contacts.acc_q, i) * scale
+        v += fixed_vec(contacts.acc_dq, i) * scale
+        for k in range(3):
+            contacts.acc_q[i, k] = wp.int64(0)
+            contacts.acc_dq[i, k] = wp.int64(0)
+        contacts.acc_n[i] = 0
+    if clamp != 0:
+        x0 = q_in[i]
+        step = x - x0
+        s = wp.float32(1.0)
+        length = wp.length(step)
+        limit = gamma * contacts.near[i]
+        contacts.near[i] = FAR
+        if length > limit:
+            s = limit / length
+        # Stay inside the ball of radius gamma * far around the detection position: the larger root s of
+        # |c + s step|^2 = ball^2 (c: the start's offset, inside the ball).
+        ball = gamma * contacts.far[i]
+        c = x0 - contacts.q_det[i]
+        if wp.length(c + step * s) > ball:
+            qa = wp.dot(step, step)
+            qb = wp.dot(c, step)
+            qc = wp.dot(c, c) - ball * ball
+            disc = qb * qb - qa * qc
+            root = wp.float32(0.0)
+            if disc > 0.0 and qa > 0.0:
+                root = (-qb + wp.sqrt(disc)) / qa
+            s = wp.clamp(root, 0.0, s)
+        if s < 1.0:
+            kept = x0 + step * s
+            v -= x - kept  # the motion removed is removed from the displacement too
+            x = kept
+    q[i] = x
+    dq[i] = v

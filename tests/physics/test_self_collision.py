@@ -1,0 +1,163 @@
+"""Self-collision (``cloth_warp/self_collision.py``): folding scenes end every output frame with no crossing
+triangle pairs (the exact test of ``tests/geometry.py``) and their layers apart, with the explicit and the implicit
+integrator; the same scenes cross without it, so the tests can fail. Batch copies at the same coordinates do not
+see each other, runs are bitwise reproducible, and the scene option is parsed and checked.
+
+Scenes are ``benchmarks/crossings.py``'s at 12 x 12 particles, 60 frames (one second): ``fold`` (a vertical sheet
+tipped over onto the floor, folding onto itself), ``stack`` (two sheets dropped one onto the other) and ``sphere``
+(a sheet draped over a small sphere).
+"""
+
+from __future__ import annotations
+
+import functools
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from cloth_warp.kernels.self_collide import FLOOR
+
+import cloth_warp as cw
+from benchmarks import crossings
+from cloth_warp import SceneError
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import geometry  # noqa: E402
+import proximity  # noqa: E402
+
+RESOLUTION = 12
+FRAMES = 60
+THICKNESS = crossings.THICKNESS
+IMPLICIT_SUBSTEPS = 4
+# Layer separation at the output frames, below the thickness: the explicit solver's substeps are short, one Jacobi
+# response pass a substep restores a pair within a few substeps of an impact (measured: 4.86 mm at worst of 5).
+EXPLICIT_TOLERANCE = 0.2 * THICKNESS
+# The implicit integrator's substeps (4 a frame) move the layers about a thickness each, more than the response
+# restores in a substep; the bound keeps a listed pair at least FLOOR (a quarter) of its thickness apart
+# (measured: 1.49 mm at worst, against the bound's 1.25 mm).
+IMPLICIT_TOLERANCE = (1.0 - FLOOR) * THICKNESS
+
+
+def _scene(name, on, integrator="verlet"):
+    substeps = IMPLICIT_SUBSTEPS if integrator == "implicit" else "auto"
+    scenes = crossings.scenes(
+        FRAMES, resolution=RESOLUTION, self_collision=on, integrator=integrator, substeps=substeps
+    )
+    return scenes[name]
+
+
+def _triangles(model):
+    return [c.particle_start + np.asarray(c.triangles, np.int64) for c in model.cloths]
+
+
+def _crossings(x, cloths) -> int:
+    n = sum(len(geometry.crossing_pairs(x, t)) for t in cloths)
+    for k, a in enumerate(cloths):
+        for b in cloths[k + 1 :]:
+            n += len(geometry.crossing_pairs_between(x, a, b))
+    return n
+
+
+@functools.cache
+def _run(name, on, integrator="verlet"):
+    """Crossing pairs and least layer separation at every output frame (frame 0, the initial state, to FRAMES)."""
+    sim = cw.Simulator.from_scene(_scene(name, on, integrator), device="cpu")
+    cloths = _triangles(sim.model)
+    separation = proximity.Separation(np.concatenate(cloths), sim.model.initial_q, THICKNESS, cutoff=2 * THICKNESS)
+    counts, gaps = [], []
+    for frame in range(FRAMES + 1):
+        if frame:
+            sim.step()
+        x = sim.positions().astype(np.float64)
+        counts.append(_crossings(x, cloths))
+        gaps.append(separation(x) if on else np.nan)
+    return np.array(counts), np.array(gaps), sim.positions(copy=True)
+
+
+@pytest.mark.parametrize("name", ["fold", "stack", "sphere"])
+def test_folding_scenes_cross_without_self_collision(name):
+    counts, _, _ = _run(name, False)
+    assert counts.max() > 0, "the scene does not fold through itself: it cannot show that self-collision works"
+
+
+@pytest.mark.parametrize("name", ["fold", "stack", "sphere"])
+def test_no_crossings_and_layers_apart_with_self_collision(name):
+    counts, gaps, _ = _run(name, True)
+    assert counts.max() == 0, f"crossing pairs at frames {np.flatnonzero(counts).tolist()}"
+    assert gaps.min() >= THICKNESS - EXPLICIT_TOLERANCE, f"layers {gaps.min() * 1e3:.2f} mm apart"
+
+
+@pytest.mark.parametrize("name", ["fold", "sphere"])
+def test_implicit_integrator_no_crossings(name):
+    off, _, _ = _run(name, False, "implicit")
+    assert off.max() > 0
+    counts, gaps, _ = _run(name, True, "implicit")
+    assert counts.max() == 0, f"crossing pairs at frames {np.flatnonzero(counts).tolist()}"
+    assert gaps.min() >= THICKNESS - IMPLICIT_TOLERANCE, f"layers {gaps.min() * 1e3:.2f} mm apart"
+
+
+@pytest.mark.parametrize("method", ["gather", "atomic"])
+def test_other_explicit_solvers_no_crossings(method):
+    """The pass runs after every substep of every solver (serial above, gather and atomic here)."""
+    sim = cw.Simulator.from_scene(_scene("fold", True), device="cpu", method=method)
+    cloths = _triangles(sim.model)
+    for _ in range(FRAMES // 2):
+        sim.step()
+        assert _crossings(sim.positions().astype(np.float64), cloths) == 0
+
+
+def _batch_scene(thicknesses, frames=20):
+    scene = _scene("stack", True)
+    scene.simulation.frames = frames
+    vary = {"cloth.lower.thickness": list(thicknesses), "cloth.upper.thickness": list(thicknesses)}
+    scene.batch = cw.Batch(count=len(thicknesses), spacing=(0.0, 0.0, 0.0), vary=vary)
+    return scene
+
+
+def test_batch_copies_at_the_same_place_do_not_see_each_other():
+    """Two copies at identical coordinates (different thicknesses) give bitwise each one's result alone."""
+    thicknesses = [0.005, 0.008]
+    sim = cw.Simulator.from_scene(_batch_scene(thicknesses), device="cpu")
+    sim.step(20)
+    both = sim.positions(copy=True)
+    for world, t in enumerate(thicknesses):
+        alone = cw.Simulator.from_scene(_batch_scene([t]), device="cpu")
+        alone.step(20)
+        assert np.array_equal(both[world], alone.positions()), f"copy {world} differs from its run alone"
+    assert not np.array_equal(both[0], both[1])
+
+
+def test_deterministic():
+    a = cw.Simulator.from_scene(_scene("stack", True), device="cpu")
+    b = cw.Simulator.from_scene(_scene("stack", True), device="cpu")
+    a.step(20)
+    b.step(20)
+    assert np.array_equal(a.positions(), b.positions())
+
+
+def test_pinned_particles_never_move():
+    scene = _scene("sphere", True)
+    scene.cloths[0].pin = "corners"
+    sim = cw.Simulator.from_scene(scene, device="cpu")
+    pinned = sim.model.pinned
+    start = sim.positions(copy=True)[pinned]
+    sim.step(30)
+    assert np.array_equal(sim.positions()[pinned], start)
+
+
+def test_scene_option(tmp_path):
+    path = tmp_path / "scene.toml"
+    path.write_text('[simulation]\nself_collision = true\n\n[[cloth]]\nname = "sheet"\nresolution = [4, 4]\n')
+    scene = cw.load_scene(path)
+    assert scene.simulation.self_collision is True
+    sim = cw.Simulator.from_scene(scene, device="cpu")
+    assert [p.name for p in sim.solver.passes] == ["self_collision"]
+    sim.step()
+    assert cw.Simulation().self_collision is False
+    assert not cw.Simulator.from_scene(cw.Scene(cloths=[cw.Cloth(resolution=(4, 4))]), device="cpu").solver.passes
+    path.write_text('[simulation]\nself_collision = "yes"\n\n[[cloth]]\nname = "sheet"\n')
+    with pytest.raises(SceneError, match=r"simulation\.self_collision: must be true or false, got 'yes'"):
+        cw.load_scene(path)
+    with pytest.raises(SceneError, match="self_collision: must be true or false"):
+        cw.Simulation(self_collision=1)
