@@ -13,6 +13,7 @@ from .material import PRESETS, Material
 from .model import Control, ControlSnapshot, Model, State
 from .results import Frame
 from .run import Checkpoints, FrameExporter, Preview, simulate_to_usd
+from .scaleout import RetriableShardError, ShardedRun, ShardedSimulator, ShardError, run_sharded
 from .scene import Batch, Box, Cloth, Plane, Scene, Simulation, Sphere, Springs, demo_scene, load_scene
 from .simulator import Simulator, Snapshot, resolve_device
 from .solvers import SOLVERS, Solver, make_solver
@@ -36,8 +37,12 @@ __all__ = [
     "ModelBuilder",
     "Plane",
     "Preview",
+    "RetriableShardError",
     "Scene",
     "SceneError",
+    "ShardError",
+    "ShardedRun",
+    "ShardedSimulator",
     "Simulation",
     "SimulationError",
     "Simulator",
@@ -55,5 +60,6 @@ __all__ = [
     "make_solver",
     "read_usd_mesh",
     "resolve_device",
+    "run_sharded",
     "simulate_to_usd",
 ]

@@ -44,8 +44,10 @@ def _parser() -> argparse.ArgumentParser:
     run = sub.add_parser("run", help="simulate a scene file (TOML)")
     run.add_argument("scene", help="scene file (.toml)")
     common(run)
+    _shard_options(run)
     demo = sub.add_parser("demo", help="simulate the built-in demo: a cloth pinned at two corners falls onto a sphere")
     common(demo)
+    _shard_options(demo)
     resume = sub.add_parser("resume", help="continue a run from a checkpoint")
     resume.add_argument("checkpoint_file", metavar="CHECKPOINT", help="a checkpoint written by --checkpoint")
     common(resume, frames_help="frames in total, counted from the run's start (default: the scene's)")
@@ -66,6 +68,21 @@ def _parser() -> argparse.ArgumentParser:
     render.add_argument("--device", help='Warp device (default "auto")')
     render.add_argument("--verbose", action="store_true", help="also Warp's own messages (version, module loads)")
     return parser
+
+
+def _shard_options(p):
+    p.add_argument(
+        "--shards", type=int, metavar="N", help="split the batch's copies into N shards, one worker each (OUT.shards/)"
+    )
+    p.add_argument("--devices", metavar="LIST", help="local workers, one per device: cuda:0,cuda:1 or cpu,cpu")
+    p.add_argument(
+        "--ray",
+        nargs="?",
+        const=True,
+        metavar="ADDRESS",
+        help="run the shards as Ray tasks (a GPU each where the cluster has GPUs), on the cluster at ADDRESS "
+        "(default: RAY_ADDRESS or a new local one)",
+    )
 
 
 class Terminated(KeyboardInterrupt):
@@ -194,8 +211,79 @@ def _prepare(args):
     return scene, source, base_dir, sim, total - sim.frame, setup, time.perf_counter() - started
 
 
+def _is_sharded(args) -> bool:
+    return args.command in ("run", "demo") and (
+        args.shards is not None
+        or args.devices is not None
+        or args.ray is not None
+        or args.out.rstrip("/").lower().endswith(".zarr")
+    )
+
+
+def _check_sharded(args):
+    """The options a sharded run refuses, before anything is loaded."""
+    if args.preview:
+        raise SceneError("--preview", "is not available with --shards, --devices, --ray or a .zarr output")
+    if args.checkpoint:
+        raise SceneError(
+            "--checkpoint", "a sharded run checkpoints each shard under OUT.shards/ (set how often: --checkpoint-every)"
+        )
+    if args.checkpoint_every is not None and args.checkpoint_every < 0:
+        raise SceneError("--checkpoint-every", f"must be >= 0, got {args.checkpoint_every}")
+    if args.frames is not None and args.frames < 1:
+        raise SceneError("--frames", f"must be >= 1, got {args.frames}")
+    if args.devices is not None and args.device is not None:
+        raise SceneError("--devices", f"give --device or --devices, not both (got --device {args.device})")
+    if args.shards is not None and args.shards < 1:
+        raise SceneError("--shards", f"must be >= 1, got {args.shards}")
+    if args.ray is not None:
+        from .scaleout.ray_runner import import_ray
+
+        import_ray()
+
+
+def _simulate_sharded(args) -> int:
+    from .errors import StabilityError
+    from .scaleout import RetriableShardError, run_sharded
+    from .scaleout.api import CHECKPOINT_EVERY
+
+    try:
+        _check_sharded(args)
+        scene, source, _, _ = _load(args)
+        every = args.checkpoint_every if args.checkpoint_every is not None else CHECKPOINT_EVERY
+        result = run_sharded(
+            scene,
+            args.out,
+            shards=args.shards,
+            devices=args.devices,
+            ray=args.ray,
+            device=args.device,
+            frames=args.frames,
+            checkpoint_every=every,
+            progress=not args.quiet,
+            scene_source=source,
+            verbose=args.verbose,
+        )
+    except (SceneError, StabilityError) as err:
+        return _fail(str(err), 2)
+    except KeyboardInterrupt as err:
+        what, status = _interrupt_status(err)
+        from .scaleout.api import shard_folder
+
+        return _fail(f"{what}; the shards' checkpoints are kept in {shard_folder(args.out)}", status)
+    except (SimulationError, ClothWarpError, RetriableShardError) as err:
+        return _fail(str(err), 1)
+    if not args.quiet:
+        print(f"cloth-warp: {result.stability}", file=sys.stderr)
+        print(f"cloth-warp: {result.summary()}", file=sys.stderr)
+    return 0
+
+
 def _simulate(args) -> int:
     from .run import Checkpoints, Preview, simulate_to_usd
+
+    if _is_sharded(args):
+        return _simulate_sharded(args)
 
     try:
         scene, source, base_dir, sim, frames, setup, compile_s = _prepare(args)

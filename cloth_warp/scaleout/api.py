@@ -1,0 +1,333 @@
+"""``run_sharded``: a batch split into contiguous shards of copies, each run by one worker on one device (local
+processes, or Ray tasks), written as one USD stage (a layer a shard, composed) or one zarr store, with the same
+bits as the single-process run of the whole batch."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import shutil
+import time
+from dataclasses import dataclass, field
+
+from cloth_warp.errors import SceneError
+
+from .plan import Shard, split
+from .worker import FAULT_ENV, ShardJob
+
+# Frames between a shard's checkpoints (a retried shard resumes from its last).
+CHECKPOINT_EVERY = 100
+# Attempts of a shard beyond the first.
+MAX_RETRIES = 3
+
+
+@dataclass
+class ShardedRun:
+    """What :func:`run_sharded` did."""
+
+    path: str
+    """The output: the composed USD stage or the zarr store."""
+    copies: int
+    shards: int
+    devices: list[str]
+    """Where the shards ran (device names, or the Ray cluster)."""
+    substeps: int
+    frames: int
+    seconds: float
+    """Wall time of the whole run [s], setup included."""
+    stability: str = ""
+    """The whole batch's stability summary."""
+    results: list[dict] = field(default_factory=list)
+    """Per shard: copies, frames, seconds, device, resumed_at (the frame a retried shard resumed from)."""
+
+    def summary(self) -> str:
+        where = ", ".join(self.devices)
+        return (
+            f"{self.copies} copies in {self.shards} shard{'s' if self.shards != 1 else ''} on {where}, "
+            f"{self.substeps} substeps/frame, {self.frames} frames in {self.seconds:.2f} s -> {self.path}"
+        )
+
+
+def output_kind(path) -> str:
+    """``"zarr"`` for a ``.zarr`` path, else ``"usd"`` (checked as the single-process writer checks it)."""
+    from cloth_warp.usd import check_output_path
+
+    path = os.fspath(path)
+    if path.rstrip("/").lower().endswith(".zarr"):
+        folder = os.path.dirname(os.path.abspath(path))
+        if not os.path.isdir(folder):
+            raise SceneError("out", f"folder {os.path.dirname(path) or '.'!r} of {path!r} does not exist")
+        return "zarr"
+    check_output_path(path)
+    return "usd"
+
+
+def shard_folder(path) -> str:
+    """Where the shards' layers and checkpoints go: ``OUT.shards/`` beside ``OUT``."""
+    return os.path.splitext(os.path.abspath(os.fspath(path).rstrip("/")))[0] + ".shards"
+
+
+def check_devices(devices) -> list[str]:
+    """The device list, each entry checked (SceneError naming ``--devices``)."""
+    from cloth_warp.simulator import resolve_device
+
+    if isinstance(devices, str):
+        devices = [d.strip() for d in devices.split(",")]
+    devices = list(devices)
+    if not devices or any(not d for d in devices):
+        raise SceneError("--devices", f"must be a comma-separated list of devices, got {','.join(devices)!r}")
+    for d in devices:
+        try:
+            resolve_device(d)
+        except SceneError as err:
+            raise SceneError("--devices", err.reason) from None
+    return devices
+
+
+def _default_devices(scene, device) -> list[str]:
+    import warp as wp
+
+    from cloth_warp.simulator import resolve_device
+
+    name = device if device is not None else scene.simulation.device
+    if name in (None, "auto") and wp.get_cuda_device_count() > 0:
+        return [f"cuda:{k}" for k in range(wp.get_cuda_device_count())]
+    return [str(resolve_device(name))]
+
+
+def _jobs(scene, shards: list[Shard], out: str, kind: str, substeps: int, frames: int, options: dict):
+    folder = shard_folder(out)
+    every = options.get("checkpoint_every", CHECKPOINT_EVERY)
+    jobs = []
+    for shard in shards:
+        layer = os.path.join(folder, f"{shard.name}.usdc") if kind == "usd" else options["store"]
+        jobs.append(
+            ShardJob(
+                scene=scene,
+                shard=shard,
+                copies=scene.copies,
+                substeps=substeps,
+                frames=frames,
+                device="cpu",
+                output=kind,
+                path=layer,
+                checkpoint=os.path.join(folder, f"{shard.name}.checkpoint.npz") if every else None,
+                checkpoint_every=every or 0,
+                velocities=options.get("velocities", True),
+                fault=options.get("fault") or os.environ.get(FAULT_ENV),
+                scene_source=options.get("scene_source", ""),
+                options={"workers": options.get("workers")},
+            )
+        )
+    return jobs
+
+
+class _Progress:
+    """One bar across shards, in frames: the mean frame of every copy."""
+
+    def __init__(self, shards: list[Shard], frames: int, enabled: bool):
+        from tqdm import tqdm
+
+        self.shards = {s.index: s for s in shards}
+        self.frame = dict.fromkeys(self.shards, 0)
+        self.copies = sum(s.copies for s in shards)
+        self.bar = tqdm(total=frames, unit="frame", disable=not enabled, dynamic_ncols=True, leave=False)
+
+    def __call__(self, index: int, frame: int):
+        self.frame[index] = frame
+        done = sum(self.frame[i] * s.copies for i, s in self.shards.items()) / self.copies
+        self.bar.n = round(done, 2)
+        self.bar.refresh()
+
+    def close(self):
+        self.bar.close()
+
+
+class _InProcess:
+    """One shard in this process (no worker to die, so no retries): a zarr output of an unsharded run."""
+
+    def __init__(self, device: str):
+        self.device = device
+        self.report = None
+
+    def batch_substeps(self, scene):
+        from .plan import batch_substeps
+
+        return batch_substeps(scene, self.device)
+
+    def run(self, jobs):
+        from .worker import run_shard
+
+        return [run_shard(dataclasses.replace(job, device=self.device), self.report) for job in jobs]
+
+    def close(self):
+        pass
+
+
+def _runner(scene, *, ray, devices, device, shards, max_retries, verbose):
+    """(runner, device names, shard count)."""
+    if ray is not None and ray is not False:
+        if devices is not None:
+            raise SceneError(
+                "--devices", "with --ray, Ray places the shards on its nodes' devices: give one or the other"
+            )
+        from .ray_runner import RayRunner
+
+        runner = RayRunner(
+            None if ray is True else ray,
+            gpus=None if device in (None, "auto") else int(device != "cpu"),
+            max_retries=max_retries,
+        )
+        return runner, [runner.describe()], shards if shards is not None else 1
+    if devices is None and (shards is None or shards == 1):
+        names = _default_devices(scene, device)[:1]
+        return _InProcess(names[0]), names, 1
+    from .local import LocalRunner
+
+    names = check_devices(devices) if devices is not None else _default_devices(scene, device)
+    runner = LocalRunner(names, max_retries=max_retries, verbose=verbose)
+
+    def analyse(scene, first=names[0]):
+        from .plan import batch_substeps
+
+        return batch_substeps(scene, first)
+
+    runner.batch_substeps = analyse
+    runner.close = lambda: None
+    return runner, names, shards if shards is not None else len(names)
+
+
+def run_sharded(
+    scene,
+    out,
+    *,
+    shards: int | None = None,
+    devices=None,
+    ray=None,
+    device: str | None = None,
+    frames: int | None = None,
+    velocities: bool = True,
+    checkpoint_every: int = CHECKPOINT_EVERY,
+    max_retries: int = MAX_RETRIES,
+    progress: bool = False,
+    scene_source: str = "",
+    verbose: bool = False,
+    workers: int | None = None,
+) -> ShardedRun:
+    """Runs the batch of ``scene`` in ``shards`` contiguous shards of copies and writes ``out``: a ``.usda``/``.usdc``
+    stage composed of one layer a shard (under ``OUT.shards/``), or a ``.zarr`` store of arrays.
+
+    Args:
+        shards: how many (default: one a device).
+        devices: local worker processes, one per entry (``["cuda:0", "cuda:1"]``, ``"cpu,cpu"``); default every
+            CUDA device, else the CPU.
+        ray: ``True`` (``RAY_ADDRESS``, an initialised Ray, or a new local cluster) or a cluster address: shards
+            are Ray tasks, one GPU each where the cluster has GPUs (or ``device`` is CUDA), else one CPU.
+        device: ``"cpu"`` or ``"cuda"`` for Ray tasks; the device of an unsharded run.
+        frames: frames to simulate (default the scene's).
+        checkpoint_every: frames between a shard's checkpoints (0: none); a retried shard resumes from its last.
+        max_retries: attempts of a shard beyond the first (Ray's ``max_retries``; the local runner's the same).
+        progress: one progress bar across shards, on stderr.
+
+    The output read back copy by copy has the bits of the single-process run of the whole batch (deterministic
+    methods): the substeps are chosen once for the whole batch and every shard gets its copies' values.
+
+    Raises:
+        SceneError: bad input (nothing written). SimulationError, ShardError: a shard failed for good; the message
+            names the shard and the copy, and the frames of the shards so far are kept.
+        RetriableShardError: a shard still failed after its retries.
+    """
+    started = time.perf_counter()
+    out = os.fspath(out).rstrip("/")
+    kind = output_kind(out)
+    frames = scene.simulation.frames if frames is None else frames
+    if isinstance(frames, bool) or not isinstance(frames, int) or frames < 1:
+        raise SceneError("--frames", f"must be >= 1, got {frames!r}")
+    if shards is not None:
+        split(scene.copies, shards)  # checked before anything starts
+    runner, names, count = _runner(
+        scene, ray=ray, devices=devices, device=device, shards=shards, max_retries=max_retries, verbose=verbose
+    )
+    try:
+        plan = split(scene.copies, count)
+        scene = dataclasses.replace(scene, base_dir=os.path.abspath(scene.base_dir))
+        substeps, stability = runner.batch_substeps(scene)
+        options = dict(
+            checkpoint_every=checkpoint_every, velocities=velocities, scene_source=scene_source, workers=workers
+        )
+        path, results = _execute(runner, scene, plan, out, kind, substeps, frames, options, progress)
+    finally:
+        runner.close()
+    return ShardedRun(
+        path=path,
+        copies=scene.copies,
+        shards=len(plan),
+        devices=names,
+        substeps=substeps,
+        frames=frames,
+        seconds=time.perf_counter() - started,
+        stability=stability,
+        results=results,
+    )
+
+
+def _execute(runner, scene, plan, out, kind, substeps, frames, options, progress):
+    """Writes the output of the run: the shard folder, the store, the shards' runs, the composed stage."""
+    folder = shard_folder(out)
+    if os.path.isdir(folder):
+        shutil.rmtree(folder)
+    os.makedirs(folder)
+    if kind == "zarr":
+        from .zarr_store import create_store
+
+        options["store"] = create_store(_tmp_store(out), scene, plan, frames, substeps, options["velocities"])
+    jobs = _jobs(scene, plan, out, kind, substeps, frames, options)
+    bar = _Progress(plan, frames, progress)
+    runner.report = bar
+    try:
+        results = runner.run(jobs)
+    except BaseException as err:
+        kept = _keep(out, kind, plan, scene, options, failed=True)
+        if kept is not None and hasattr(err, "args") and isinstance(err, Exception):
+            raise type(err)(f"{err}; the frames written so far are kept in {kept}") from None
+        raise
+    finally:
+        bar.close()
+    return _keep(out, kind, plan, scene, options, failed=False), results
+
+
+def _tmp_store(out: str) -> str:
+    folder, base = os.path.split(os.path.abspath(out))
+    return os.path.join(folder, f".{os.path.splitext(base)[0]}.tmp{os.getpid()}.zarr")
+
+
+def _keep(out, kind, plan, scene, options, *, failed: bool) -> str | None:
+    """Puts the output in place: ``out``, or after a failure ``OUT.partial.EXT`` where ``out`` exists."""
+    from cloth_warp.usd import partial_path
+
+    target = partial_path(out) if failed and os.path.exists(out) else out
+    if kind == "zarr":
+        from .zarr_store import finish_store
+
+        return finish_store(options["store"], target, complete=not failed)
+    from .usd_layers import compose, name_clip_set
+
+    folder, layers, end = shard_folder(out), [], 0
+    for shard in plan:
+        for name in (f"{shard.name}.usdc", f"{shard.name}.partial.usdc"):
+            layer = os.path.join(folder, name)
+            if os.path.isfile(layer):
+                name_clip_set(layer, shard.name)
+                layers.append(os.path.relpath(layer, os.path.dirname(os.path.abspath(target))))
+                end = max(end, _end_time(layer))
+                break
+    if not layers:
+        return None
+    return compose(target, layers, fps=scene.simulation.fps, start=0, end=end)
+
+
+def _end_time(path: str) -> int:
+    from pxr import Sdf
+
+    layer = Sdf.Layer.FindOrOpen(path)
+    return int(layer.endTimeCode) if layer is not None and layer.HasEndTimeCode() else 0
