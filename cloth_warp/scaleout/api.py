@@ -280,7 +280,9 @@ def _execute(runner, scene, plan, out, kind, substeps, frames, options, progress
     if kind == "zarr":
         from .zarr_store import create_store
 
-        options["store"] = create_store(_tmp_store(out), scene, plan, frames, substeps, options["velocities"])
+        options["store"] = create_store(
+            _tmp_store(out), scene, plan, frames, substeps, options["velocities"], options["checkpoint_every"]
+        )
     jobs = _jobs(scene, plan, out, kind, substeps, frames, options)
     bar = _Progress(plan, frames, progress)
     runner.report = bar
@@ -309,6 +311,9 @@ def _keep(out, kind, plan, scene, options, *, failed: bool) -> str | None:
     if kind == "zarr":
         from .zarr_store import finish_store
 
+        folder = shard_folder(out)
+        if os.path.isdir(folder) and not os.listdir(folder):
+            os.rmdir(folder)  # only checkpoints went there, and they are gone
         return finish_store(options["store"], target, complete=not failed)
     from .usd_layers import compose, name_clip_set
 

@@ -46,18 +46,18 @@ def _compressor():
     return BloscCodec(cname="zstd", clevel=3, shuffle="shuffle")
 
 
-def chunk_shape(samples: int, copies_align: int, particles: int) -> tuple[int, int]:
+def chunk_shape(samples: int, copies_align: int, particles: int, max_frames: int = 0) -> tuple[int, int]:
     """(frames, copies) of a chunk: copies a divisor of ``copies_align`` (so chunks fit the shards), frames as many
-    as ``CHUNK_BYTES`` allows."""
+    as ``CHUNK_BYTES`` allows, at most ``max_frames`` (a shard's checkpoints fall on chunk boundaries)."""
     per_copy = max(particles * 12, 1)
     copies = max(
         d for d in range(1, copies_align + 1) if copies_align % d == 0 and d * per_copy <= CHUNK_BYTES or d == 1
     )
-    frames = max(1, min(samples, CHUNK_BYTES // (copies * per_copy)))
+    frames = max(1, min(samples, CHUNK_BYTES // (copies * per_copy), max_frames or samples))
     return frames, copies
 
 
-def create_store(path: str, scene, shards, frames: int, substeps: int, velocities: bool) -> str:
+def create_store(path: str, scene, shards, frames: int, substeps: int, velocities: bool, checkpoint_every: int = 0):
     """Makes the store's arrays and attributes (no samples); the shards then fill them. Returns ``path``."""
     from cloth_warp.builder import ModelBuilder
 
@@ -66,7 +66,7 @@ def create_store(path: str, scene, shards, frames: int, substeps: int, velocitie
     zarr = _import_zarr()
     builder_model = ModelBuilder.from_scene(scene).finalize("cpu", worlds=1)
     p, copies, samples = builder_model.particles_per_world, scene.copies, frames + 1
-    ft, cc = chunk_shape(samples, copy_alignment(shards), p)
+    ft, cc = chunk_shape(samples, copy_alignment(shards), p, checkpoint_every)
     if os.path.exists(path):
         shutil.rmtree(path)
     root = zarr.open_group(path, mode="w", zarr_format=3)

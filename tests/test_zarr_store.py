@@ -1,0 +1,71 @@
+"""zarr output (cloth_warp.scaleout.zarr_store): every copy's positions and velocities as chunked, compressed
+arrays, written by the shards in parallel into one store, read back exactly as simulated; the swept values and
+the topology beside them."""
+
+import numpy as np
+import pytest
+from helpers import run_cli
+from test_shard import EVERY, FRAMES, sweep_scene
+
+import cloth_warp as cw
+from cloth_warp.scaleout import run_sharded
+
+zarr = pytest.importorskip("zarr")
+from cloth_warp.scaleout.zarr_store import read_store  # noqa: E402 - after the skip
+
+
+@pytest.fixture(scope="module")
+def simulated():
+    """The single simulator's positions and velocities of every sample, (frames + 1, copies, particles, 3)."""
+    scene = sweep_scene()
+    sim = cw.Simulator.from_scene(scene, device="cpu")
+    positions, velocities = [sim.positions(copy=True)], [sim.velocities(copy=True).reshape(8, -1, 3)]
+    for frame in sim.frames(FRAMES, velocities=True):
+        positions.append(frame.positions.reshape(8, -1, 3).copy())
+        velocities.append(frame.velocities.reshape(8, -1, 3).copy())
+    return np.stack(positions), np.stack(velocities), sim
+
+
+def test_three_uneven_shards_write_one_store(simulated, tmp_path):
+    positions, velocities, sim = simulated
+    out = tmp_path / "run.zarr"
+    run_sharded(sweep_scene(), out, shards=3, devices="cpu,cpu", checkpoint_every=EVERY)
+    data = read_store(out)
+    assert data["positions"].shape == (FRAMES + 1, 8, 36, 3) and data["positions"].dtype == np.float32
+    assert np.array_equal(data["positions"], positions)
+    assert np.array_equal(data["velocities"], velocities)
+    assert np.array_equal(data["parameters"]["sphere.0.radius"], np.linspace(0.2, 0.4, 8))
+    assert np.array_equal(data["sphere_radii"][-1, :, 0], np.linspace(0.2, 0.4, 8))
+    assert np.array_equal(data["topology"]["sheet"]["faces"], sim.model.cloths[0].triangles)
+    attrs = data["attrs"]
+    assert attrs["complete"] and attrs["shards"] == [[0, 3], [3, 6], [6, 8]] and attrs["substeps"] == sim.substeps
+    # Chunks never straddle two shards: their copy extent divides every shard's start.
+    chunks = zarr.open_group(str(out), mode="r")["positions"].chunks
+    assert 3 % chunks[1] == 0 and chunks[2:] == (36, 3)
+    assert not (tmp_path / "run.shards").exists() or not any((tmp_path / "run.shards").iterdir())
+
+
+def test_a_killed_worker_resumes_into_the_store(simulated, tmp_path, monkeypatch):
+    positions, velocities, _ = simulated
+    marker = tmp_path / "died"
+    monkeypatch.setenv("CLOTH_WARP_SHARD_FAULT", f"0:7:{marker}")
+    result = run_sharded(sweep_scene(), tmp_path / "run.zarr", shards=2, devices="cpu,cpu", checkpoint_every=EVERY)
+    assert marker.exists() and result.results[0]["resumed_at"] > 0
+    data = read_store(tmp_path / "run.zarr")
+    assert np.array_equal(data["positions"], positions) and np.array_equal(data["velocities"], velocities)
+
+
+def test_command_line_zarr_without_shards(simulated, tmp_path):
+    positions, _, _ = simulated
+    scene = tmp_path / "scene.toml"
+    scene.write_text(
+        "[simulation]\nfps = 60\nframes = 10\n"
+        '[[cloth]]\nname = "sheet"\nresolution = [6, 6]\nsize = [1.0, 1.0]\ncenter = [0.0, 1.0, 0.0]\n'
+        'mass = 0.2\npin = "top-corners"\n'
+        "[[sphere]]\ncenter = [0.0, 0.5, 0.0]\nradius = 0.3\n[[plane]]\n"
+        '[batch]\ncount = 8\nspacing = [2.0, 0.0, 0.0]\n[batch.vary]\n"sphere.0.radius" = { linspace = [0.2, 0.4] }\n'
+    )
+    result = run_cli("run", str(scene), "--out", "run.zarr", cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    assert "8 copies in 1 shard on cpu" in result.stderr.splitlines()[-1]
+    assert np.array_equal(read_store(tmp_path / "run.zarr")["positions"], positions)
