@@ -6,7 +6,7 @@ import os
 
 import numpy as np
 import pytest
-from helpers import run_cli
+from helpers import run_cli, validate_usd
 
 import cloth_warp as cw
 from cloth_warp.scaleout import run_sharded
@@ -19,9 +19,7 @@ EVERY = 4
 def sweep_scene(copies=8, frames=FRAMES):
     return cw.Scene(
         simulation=cw.Simulation(fps=60, frames=frames),
-        cloths=[
-            cw.Cloth(name="sheet", resolution=(6, 6), size=(1, 1), center=(0, 1, 0), mass=0.2, pin="top-corners")
-        ],
+        cloths=[cw.Cloth(name="sheet", resolution=(6, 6), size=(1, 1), center=(0, 1, 0), mass=0.2, pin="top-corners")],
         spheres=[cw.Sphere(center=(0, 0.5, 0), radius=0.3)],
         planes=[cw.Plane()],
         batch=cw.Batch(count=copies, spacing=(2.0, 0, 0), vary={"sphere.0.radius": {"linspace": [0.2, 0.4]}}),
@@ -83,6 +81,7 @@ def test_two_local_processes_give_the_single_run(single, tmp_path):
         "shard_0000.topology.usdc",
         "shard_0000.usdc",
     ]
+    validate_usd(out)  # usd-core's validators on the composed stage, and every mesh sample checked
     assert_same_copies(single, out)
 
 
@@ -128,9 +127,7 @@ def test_in_memory_shards_give_the_single_simulator(tmp_path):
 )
 def test_bad_options_are_one_line_and_write_nothing(tmp_path, args, message):
     scene = tmp_path / "scene.toml"
-    scene.write_text(
-        '[simulation]\nframes = 2\n[[cloth]]\nname = "sheet"\nresolution = [4, 4]\n[batch]\ncount = 8\n'
-    )
+    scene.write_text('[simulation]\nframes = 2\n[[cloth]]\nname = "sheet"\nresolution = [4, 4]\n[batch]\ncount = 8\n')
     result = run_cli("run", str(scene), "--out", str(tmp_path / "run.usda"), *args, cwd=tmp_path)
     assert result.returncode == 2, result.stderr
     lines = result.stderr.strip().splitlines()
