@@ -236,6 +236,45 @@ def structural_edges(x, tris, resolution) -> tuple[np.ndarray, np.ndarray]:
     return pairs, colour
 
 
+TETHERS = 4
+"""Long-range tethers a free particle of a strain-limited, pinned grid cloth gets: to its nearest pins."""
+
+
+def tethers(x, tris, resolution, pinned, limit_edges) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Long-range attachments (Kim, Chentanez and Mueller 2012) of a strain-limited cloth: (particle, pin, rest
+    distance [m]), each particle with at most ``TETHERS`` of its nearest pins. A grid's rest shape is flat, so the
+    distance in the rest shape is straight; a mesh's is the shortest path along its edges (never shorter than
+    the true one, so a tether never asks for more than the edges' bound allows), to its one nearest pin."""
+    free = np.setdiff1d(np.arange(len(x)), pinned)
+    if len(pinned) == 0 or len(free) == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)
+    if resolution is not None:
+        d = np.linalg.norm(x[free][:, None, :] - x[pinned][None, :, :], axis=2)
+        k = min(TETHERS, len(pinned))
+        near = np.argsort(d, axis=1, kind="stable")[:, :k]
+        return np.repeat(free, k), pinned[near].ravel(), np.take_along_axis(d, near, axis=1).ravel()
+    import heapq
+
+    length = np.linalg.norm(x[limit_edges[:, 0]] - x[limit_edges[:, 1]], axis=1)
+    neighbours = [[] for _ in range(len(x))]
+    for (a, b), w in zip(limit_edges.tolist(), length.tolist(), strict=True):
+        neighbours[a].append((b, w))
+        neighbours[b].append((a, w))
+    dist = np.full(len(x), np.inf)
+    source = np.full(len(x), -1)
+    heap = [(0.0, int(p), int(p)) for p in pinned]
+    while heap:
+        d0, v, src = heapq.heappop(heap)
+        if d0 >= dist[v]:
+            continue
+        dist[v], source[v] = d0, src
+        for u, w in neighbours[v]:
+            if d0 + w < dist[u]:
+                heapq.heappush(heap, (d0 + w, u, src))
+    free = free[np.isfinite(dist[free])]
+    return free, source[free], dist[free]
+
+
 # What each material slot's stiffness is made of: ke = factor * modulus, the modulus one of these.
 TENSION, SHEAR_MODULUS, MEMBRANE, NONE = 0, 1, 2, 3
 
@@ -280,6 +319,8 @@ class ModelBuilder:
         self.box = None
         self.particle_count = 0
         self.strain_edges: list[tuple] = []
+        self.tethers: list[tuple] = []
+        """Per strain-limited cloth: (particles, their pins, rest distances [m], max strain) (:func:`tethers`)."""
         """Per strain-limited cloth: (edge pairs from its first particle, colours, rest lengths [m], max strain)."""
         self.bending: list[tuple] = []
         """Per material cloth: (first particle, cloth index, row offsets, neighbours, weights) of its bending
@@ -316,6 +357,8 @@ class ModelBuilder:
             edges, colour = structural_edges(x, tris, resolution)
             rest = np.linalg.norm(x[edges[:, 0]] - x[edges[:, 1]], axis=1)
             self.strain_edges.append((edges + start, colour, rest, float(cloth.max_strain)))
+            particle, pin, length = tethers(x, tris, resolution, pinned, edges)
+            self.tethers.append((particle + start, pin + start, length, float(cloth.max_strain)))
         self.spring_material.append(kinds + material_start)
         info = ClothInfo(
             cloth.name,

@@ -137,6 +137,9 @@ class Model:
         (``cloth_warp.bending.bending_operator``): ``f_i = -B sum_j Q_ij (x_j - x_i)``."""
 
         self.strain_edges = _strain_edges(builder.strain_edges)
+        self.tethers = _tethers(builder.tethers, builder.particle_count) if builder.tethers else None
+        """World 0's long-range tethers of strain-limited cloths as compressed rows over its particles
+        ``(offsets, pin, rest distance [m], max strain)``, or None (``cloth_warp.builder.tethers``)."""
         """World 0's strain-limited edges ``(pairs (e, 2) int32, colour (e,) int32, rest [m] (e,), max strain (e,))``
         sorted by colour, or None when no cloth has ``max_strain``."""
 
@@ -189,6 +192,21 @@ class Model:
     def control(self, **kwargs) -> Control:
         """A new control holding the model's parameters as built (``Control``'s keywords override them)."""
         return Control(self, **kwargs)
+
+
+def _tethers(parts: list[tuple], particles: int):
+    particle = np.concatenate([p[0] for p in parts]).astype(np.int64)
+    pin = np.concatenate([p[1] for p in parts])
+    length = np.concatenate([p[2] for p in parts])
+    limit = np.concatenate([np.full(len(p[0]), p[3]) for p in parts])
+    order = np.argsort(particle, kind="stable")
+    offsets = np.concatenate([[0], np.cumsum(np.bincount(particle, minlength=particles))])
+    return (
+        offsets.astype(np.int32),
+        pin[order].astype(np.int32),
+        length[order].astype(np.float32),
+        limit[order].astype(np.float32),
+    )
 
 
 def _strain_edges(parts: list[tuple]):

@@ -19,7 +19,7 @@ import numpy as np
 import warp as wp
 
 from cloth_warp.kernels import strain
-from cloth_warp.kernels.strain import StrainEdges
+from cloth_warp.kernels.strain import StrainEdges, Tethers
 from cloth_warp.solvers.base import StepPass
 
 SWEEPS_PER_SUBSTEP = {"implicit": 8}
@@ -54,6 +54,16 @@ class StrainLimit(StepPass):
         self.edge_count = len(pairs)
         bounds = np.concatenate([[0], np.cumsum(np.bincount(colour))])
         self.colors = [(int(a), int(b - a)) for a, b in zip(bounds[:-1], bounds[1:], strict=True) if b > a]
+        self.tethers = None
+        if model.tethers is not None:
+            offsets, pin, length, tether_limit = model.tethers
+            t = Tethers()
+            t.offsets = wp.array(offsets, dtype=int, device=d)
+            t.pin = wp.array(pin, dtype=int, device=d)
+            t.rest = wp.array(length, dtype=float, device=d)
+            t.limit = wp.array(tether_limit, dtype=float, device=d)
+            t.particles = model.particles_per_world
+            self.tethers = t
         self.violated = wp.zeros(1, dtype=int, device=d)
         self.go = wp.zeros(1, dtype=int, device=d)
         self.rounds = wp.zeros(2, dtype=int, device=d)
@@ -63,6 +73,14 @@ class StrainLimit(StepPass):
         return [strain]
 
     def sweep(self, control, state):
+        if self.tethers is not None:
+            wp.launch(
+                strain.limit_tethers,
+                dim=self.tethers.particles * self.worlds,
+                inputs=[self.tethers, control.params.inv_mass],
+                outputs=[state.particle_q, state.particle_dq],
+                device=state.particle_q.device,
+            )
         for start, count in self.colors:
             wp.launch(
                 strain.limit_strain_color,

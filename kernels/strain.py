@@ -81,6 +81,53 @@ def limit_strain_color(
     dq[pb] = dq[pb] - imp * wb
 
 
+@wp.struct
+class Tethers:
+    """World 0's long-range tethers as compressed rows over its particles (``cloth_warp.builder.tethers``)."""
+
+    offsets: wp.array[int]
+    pin: wp.array[int]
+    rest: wp.array[float]
+    """Rest-shape distance to the pin [m]."""
+    limit: wp.array[float]
+    particles: int
+
+
+@wp.kernel
+def limit_tethers(
+    tethers: Tethers,
+    inv_mass: wp.array[float],
+    q: wp.array[wp.vec3],
+    dq: wp.array[wp.vec3],
+):
+    """Pulls each free particle back within ``1 + AIM limit`` of its rest distance to each of its pins, and removes
+    its velocity away from the pin: a pin's whole hanging chain in one pass (pins never move, so the particles
+    are independent)."""
+    tid = wp.tid()
+    world = tid // tethers.particles
+    i = tid - world * tethers.particles
+    p = tid
+    if inv_mass[p] <= 0.0:
+        return
+    x = q[p]
+    v = dq[p]
+    moved = int(0)  # noqa: UP018 - a Warp variable the loop changes, not a constant
+    for k in range(tethers.offsets[i], tethers.offsets[i + 1]):
+        anchor = q[world * tethers.particles + tethers.pin[k]]
+        d = x - anchor
+        length = wp.length(d)
+        rest = tethers.rest[k]
+        limit = tethers.limit[k]
+        if length > rest * (1.0 + ACTIVE * limit):
+            n = d / length
+            x = anchor + n * (rest * (1.0 + AIM * limit))
+            v = v - n * wp.max(wp.dot(v, n), 0.0)
+            moved = 1
+    if moved != 0:
+        q[p] = x
+        dq[p] = v
+
+
 @wp.kernel
 def find_violation(
     edges: StrainEdges,

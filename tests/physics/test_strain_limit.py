@@ -120,3 +120,29 @@ def test_from_toml(tmp_path):
     assert scene.cloths[0].max_strain == 0.02
     sim = cw.Simulator.from_scene(scene, device="cpu")
     assert [p.name for p in sim.solver.passes] == ["strain_limit"]
+
+
+def test_tethers_reach_the_nearest_pins_at_rest_distance():
+    """A grid's tethers: straight rest-shape distances to its nearest pins; a mesh's: the shortest path along its
+    edges to its nearest pin, never shorter than the straight one."""
+    from cloth_warp.builder import TETHERS, tethers
+
+    n, h = 6, 0.1
+    x = cw.builder.grid_vertices((n, n), (h * (n - 1), h * (n - 1)), (0.0, 0.0, 0.0), "xy")
+    tris = cw.builder.grid_triangles((n, n), "xy")
+    pins = np.array([n * (n - 1), n * n - 1])  # the top corners
+    particle, pin, rest = tethers(x, tris, (n, n), pins, None)
+    assert len(particle) == (n * n - 2) * min(TETHERS, 2) and not np.isin(particle, pins).any()
+    np.testing.assert_allclose(rest, np.linalg.norm(x[particle] - x[pin], axis=1))
+    edges, _ = structural_edges(x, tris, None)
+    particle, pin, rest = tethers(x, tris, None, pins, edges)
+    # Independently: Bellman-Ford relaxation over the mesh's edges (its cells' diagonals included) from both pins.
+    w = np.linalg.norm(x[edges[:, 0]] - x[edges[:, 1]], axis=1)
+    dist = np.full((len(pins), n * n), np.inf)
+    dist[np.arange(len(pins)), pins] = 0.0
+    for _ in range(n * n):
+        for a, b in ((0, 1), (1, 0)):
+            for k in range(len(pins)):
+                np.minimum.at(dist[k], edges[:, b], dist[k, edges[:, a]] + w)
+    np.testing.assert_allclose(rest, dist.min(axis=0)[particle], rtol=1e-9)
+    assert np.all(rest >= np.linalg.norm(x[particle] - x[pin], axis=1) - 1e-12)
