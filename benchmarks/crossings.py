@@ -1,7 +1,7 @@
-"""How often cloths pass through themselves today (no self-collision yet): folding scenes, crossing counts.
+"""How often cloths pass through themselves, without self-collision and with it: folding scenes, crossing counts.
 
     python -m benchmarks.crossings --device cpu [--frames N] [--json OUT] [--usd DIR] [--scenes NAME,...]
-                                   [--fabric cotton|springs]
+                                   [--fabric cotton|springs] [--self-collision] [--resolution N]
 
 Each scene runs with the current simulator and, at every output frame (time code 0, the initial state,
 through N), counts the pairs of triangles that intersect with the exact test of ``tests/geometry.py``
@@ -257,6 +257,8 @@ def main(argv=None) -> int:
     parser.add_argument("--usd", help="also write each scene to DIR/<scene>.usdc")
     parser.add_argument("--scenes", help="comma-separated subset of: fold, stack, stack_tilted, sphere")
     parser.add_argument("--verbose", action="store_true", help="show Warp's own messages")
+    parser.add_argument("--self-collision", action="store_true", help="with [simulation] self_collision = true")
+    parser.add_argument("--resolution", type=int, default=RESOLUTION, help="particles along each side of a sheet")
     args = parser.parse_args(argv)
     if args.frames < 1:
         parser.error("--frames must be >= 1")
@@ -267,18 +269,20 @@ def main(argv=None) -> int:
         wp.config.quiet = True
         wp.config.log_level = wp.LOG_ERROR
     geometry = _geometry()
-    all_scenes = scenes(args.frames, args.fabric)
+    all_scenes = scenes(args.frames, args.fabric, resolution=args.resolution, self_collision=args.self_collision)
     names = args.scenes.split(",") if args.scenes else list(all_scenes)
     unknown = [n for n in names if n not in all_scenes]
     if unknown:
         parser.error(f"unknown scene(s) {', '.join(unknown)}; choose from {', '.join(all_scenes)}")
     records = []
-    print(f"fabric {args.fabric}, {args.frames} frames (counted at time codes 0..{args.frames})")
+    sc = "on" if args.self_collision else "off"
+    print(f"fabric {args.fabric}, {args.frames} frames (counted at time codes 0..{args.frames}), self-collision {sc}")
     header = ("scene", "count", "frames w/", "first", "max", "at", "final", "coplanar", "max pierce")
     print(f"{header[0]:13} {header[1]:13}" + "".join(f"{h:>11}" for h in header[2:]))
     for name in names:
         rec = run_scene(name, all_scenes[name], args.frames, args.device, geometry, args.usd)
         rec["fabric"] = args.fabric
+        rec["self_collision"] = args.self_collision
         records.append(rec)
         for key, s in rec["counts"].items():
             first = "-" if s["first_frame_with_crossings"] is None else s["first_frame_with_crossings"]
