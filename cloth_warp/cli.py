@@ -268,9 +268,10 @@ def _simulate_sharded(args) -> int:
         return _fail(str(err), 2)
     except KeyboardInterrupt as err:
         what, status = _interrupt_status(err)
-        from .scaleout.api import shard_folder
-
-        return _fail(f"{what}; the shards' checkpoints are kept in {shard_folder(args.out)}", status)
+        kept = getattr(err, "partial_output", None)
+        return _fail(
+            f"{what}; " + (f"the finished shards' frames are kept in {kept}" if kept else "nothing written"), status
+        )
     except (SimulationError, ClothWarpError, RetriableShardError) as err:
         return _fail(str(err), 1)
     if not args.quiet:

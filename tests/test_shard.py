@@ -94,13 +94,35 @@ def test_a_killed_local_worker_resumes_from_its_checkpoint(single, tmp_path, mon
     assert_same_copies(single, tmp_path / "run.usdc")
 
 
-def test_a_shard_that_blows_up_is_named_and_not_retried(tmp_path):
+def blow_up_scene():
+    """The sweep with batch copy 5 far beyond its stability limit: it turns non-finite in frame 1."""
     scene = sweep_scene()
     scene.simulation.substeps, scene.simulation.allow_unstable = 20, True
     scene.batch.vary["cloth.sheet.stretch.ke"] = [1000.0] * 5 + [1e9] + [1000.0] * 2
+    return scene
+
+
+def test_a_shard_that_blows_up_is_named_and_not_retried(tmp_path):
     with pytest.raises(cw.SimulationError, match=r"shard 2 \(copies 4-5\).*batch copy 5") as info:
-        run_sharded(scene, tmp_path / "run.usda", shards=4, devices="cpu,cpu", checkpoint_every=0)
-    assert "kept in" in str(info.value) and (tmp_path / "run.usda").is_file()
+        run_sharded(blow_up_scene(), tmp_path / "run.usda", shards=4, devices="cpu,cpu", checkpoint_every=0)
+    assert str(info.value).count("kept in") == 1 and str(info.value).endswith(f"kept in {tmp_path / 'run.usda'}")
+    # The finished shards' copies and the failed shard's frames before the blow-up, in one valid stage.
+    stage = validate_usd(tmp_path / "run.usda")
+    samples = {
+        k: stage.GetPrimAtPath(f"/World/copy_{k:04d}/sheet").GetAttribute("points").GetTimeSamples() for k in range(8)
+    }
+    assert samples == {k: [0.0] if k in (4, 5) else [float(t) for t in range(FRAMES + 1)] for k in range(8)}
+
+
+def test_a_failed_rerun_leaves_the_earlier_output_as_it_was(tmp_path):
+    out = tmp_path / "run.usda"
+    run_sharded(sweep_scene(), out, shards=2, devices="cpu,cpu", checkpoint_every=EVERY)
+    before = stage_copies(out)
+    with pytest.raises(cw.SimulationError, match=f"kept in {tmp_path / 'run.partial.usda'}$"):
+        run_sharded(blow_up_scene(), out, shards=2, devices="cpu,cpu", checkpoint_every=EVERY)
+    assert_same_copies(before, out)  # its shard layers (run.shards/) untouched
+    validate_usd(tmp_path / "run.partial.usda")  # the failed run's, under run.partial.shards/
+    assert sorted(os.listdir(tmp_path)) == ["run.partial.shards", "run.partial.usda", "run.shards", "run.usda"]
 
 
 def test_in_memory_shards_give_the_single_simulator(tmp_path):

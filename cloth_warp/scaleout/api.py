@@ -63,8 +63,16 @@ def output_kind(path) -> str:
 
 
 def shard_folder(path) -> str:
-    """Where the shards' layers and checkpoints go: ``OUT.shards/`` beside ``OUT``."""
+    """Where the shards' layers of the stage ``path`` are kept: ``OUT.shards/`` beside ``OUT``."""
     return os.path.splitext(os.path.abspath(os.fspath(path).rstrip("/")))[0] + ".shards"
+
+
+def _work_folder(out: str) -> str:
+    """Where the shards write their layers and checkpoints while the run lasts: a folder of this run alone beside
+    ``out``, moved into place at the end, so that a failed run never touches the ``OUT.shards/`` that an earlier
+    ``OUT`` sublayers."""
+    folder, base = os.path.split(os.path.abspath(out))
+    return os.path.join(folder, f".{os.path.splitext(base)[0]}.tmp{os.getpid()}.shards")
 
 
 def check_devices(devices) -> list[str]:
@@ -95,8 +103,7 @@ def _default_devices(scene, device) -> list[str]:
     return [str(resolve_device(name))]
 
 
-def _jobs(scene, shards: list[Shard], out: str, kind: str, substeps: int, frames: int, options: dict):
-    folder = shard_folder(out)
+def _jobs(scene, shards: list[Shard], folder: str, kind: str, substeps: int, frames: int, options: dict):
     every = options.get("checkpoint_every", CHECKPOINT_EVERY)
     jobs = []
     for shard in shards:
@@ -272,30 +279,34 @@ def run_sharded(
 
 
 def _execute(runner, scene, plan, out, kind, substeps, frames, options, progress):
-    """Writes the output of the run: the shard folder, the store, the shards' runs, the composed stage."""
-    folder = shard_folder(out)
-    if os.path.isdir(folder):
-        shutil.rmtree(folder)
-    os.makedirs(folder)
+    """Writes the output of the run: the work folder, the store, the shards' runs, the composed stage."""
+    work = _work_folder(out)
+    if os.path.isdir(work):
+        shutil.rmtree(work)
+    os.makedirs(work)
     if kind == "zarr":
         from .zarr_store import create_store
 
         options["store"] = create_store(
             _tmp_store(out), scene, plan, frames, substeps, options["velocities"], options["checkpoint_every"]
         )
-    jobs = _jobs(scene, plan, out, kind, substeps, frames, options)
+    jobs = _jobs(scene, plan, work, kind, substeps, frames, options)
     bar = _Progress(plan, frames, progress)
     runner.report = bar
     try:
         results = runner.run(jobs)
     except BaseException as err:
-        kept = _keep(out, kind, plan, scene, options, failed=True)
-        if kept is not None and hasattr(err, "args") and isinstance(err, Exception):
+        try:
+            kept = _keep(out, kind, plan, scene, options, work, failed=True)
+        except Exception:  # noqa: BLE001 - the run's own error is the one to report
+            kept = None
+        if kept is not None and isinstance(err, Exception):
             raise type(err)(f"{err}; the frames written so far are kept in {kept}") from None
+        err.partial_output = kept  # an interruption: the command line says where
         raise
     finally:
         bar.close()
-    return _keep(out, kind, plan, scene, options, failed=False), results
+    return _keep(out, kind, plan, scene, options, work, failed=False), results
 
 
 def _tmp_store(out: str) -> str:
@@ -303,31 +314,36 @@ def _tmp_store(out: str) -> str:
     return os.path.join(folder, f".{os.path.splitext(base)[0]}.tmp{os.getpid()}.zarr")
 
 
-def _keep(out, kind, plan, scene, options, *, failed: bool) -> str | None:
-    """Puts the output in place: ``out``, or after a failure ``OUT.partial.EXT`` where ``out`` exists."""
+def _keep(out, kind, plan, scene, options, work, *, failed: bool) -> str | None:
+    """Puts the output in place: ``out``, or after a failure ``OUT.partial.EXT`` where ``out`` exists (its own
+    shard layers, under ``OUT.shards/``, untouched), the shards' layers moved from ``work`` beside it."""
     from cloth_warp.usd import partial_path
 
     target = partial_path(out) if failed and os.path.exists(out) else out
     if kind == "zarr":
         from .zarr_store import finish_store
 
-        folder = shard_folder(out)
-        if os.path.isdir(folder) and not os.listdir(folder):
-            os.rmdir(folder)  # only checkpoints went there, and they are gone
+        shutil.rmtree(work, ignore_errors=True)  # only checkpoints went there: of no use once the run has ended
         return finish_store(options["store"], target, complete=not failed)
     from .usd_layers import compose, name_clip_set
 
-    folder, layers, end = shard_folder(out), [], 0
+    names, end = [], 0
     for shard in plan:
         for name in (f"{shard.name}.usdc", f"{shard.name}.partial.usdc"):
-            layer = os.path.join(folder, name)
+            layer = os.path.join(work, name)
             if os.path.isfile(layer):
                 name_clip_set(layer, shard.name)
-                layers.append(os.path.relpath(layer, os.path.dirname(os.path.abspath(target))))
+                names.append(name)
                 end = max(end, _end_time(layer))
                 break
-    if not layers:
+    if not names:
+        shutil.rmtree(work, ignore_errors=True)
         return None
+    folder = shard_folder(target)
+    if os.path.isdir(folder):
+        shutil.rmtree(folder)
+    os.replace(work, folder)  # the layers name their clips and companions relative to themselves
+    layers = [os.path.relpath(os.path.join(folder, n), os.path.dirname(os.path.abspath(target))) for n in names]
     return compose(target, layers, fps=scene.simulation.fps, start=0, end=end)
 
 

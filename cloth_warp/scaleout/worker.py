@@ -173,10 +173,9 @@ def run_shard(job: ShardJob, report=None) -> dict:
         return _run(job, report)
     except ClothWarpError as err:
         # Re-made with one message argument: these errors cross process boundaries pickled.
+        # The shard's frames so far are in its partial layer, which run_sharded composes and names.
         if isinstance(err, SimulationError):
-            kept = getattr(err, "partial_output", None)
-            message = _global_copy_message(str(err), job.shard) + (f"; frames so far kept in {kept}" if kept else "")
-            raise SimulationError(message) from None
+            raise SimulationError(_global_copy_message(str(err), job.shard)) from None
         raise ShardError(f"{job.shard.describe()}: {err}") from None
     except (KeyboardInterrupt, SystemExit):
         raise
