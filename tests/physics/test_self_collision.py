@@ -161,3 +161,33 @@ def test_scene_option(tmp_path):
         cw.load_scene(path)
     with pytest.raises(SceneError, match="self_collision: must be true or false"):
         cw.Simulation(self_collision=1)
+
+
+def test_kernels_compile_for_cuda(tmp_path):
+    """The CUDA build (sm_90, through the NVRTC warp-lang ships) compiles on every CI run, GPU or not."""
+    import warp as wp
+    from warp._src.context import runtime
+
+    if 90 not in (getattr(runtime, "nvrtc_supported_archs", None) or set()):
+        pytest.skip("this warp-lang build has no NVRTC for sm_90")
+    from cloth_warp.kernels import self_collide
+
+    wp.compile_aot_module(self_collide, arch=90, module_dir=str(tmp_path), use_ptx=False)
+    assert list(tmp_path.glob("*.cubin"))
+
+
+def test_cuda_graph_no_crossings_deterministic(has_cuda):
+    """On CUDA a frame is one captured graph (the hash grids are rebuilt inside it): no crossings, and two runs
+    (and the CPU's count of crossings) agree."""
+    if not has_cuda:
+        pytest.skip("no CUDA device")
+    runs = []
+    for _ in range(2):
+        sim = cw.Simulator.from_scene(_scene("fold", True), device="cuda:0")
+        assert sim.use_graph
+        cloths = _triangles(sim.model)
+        for _ in range(FRAMES):
+            sim.step()
+            assert _crossings(sim.positions().astype(np.float64), cloths) == 0
+        runs.append(sim.positions(copy=True))
+    assert np.array_equal(runs[0], runs[1])
