@@ -147,7 +147,11 @@ class SelfCollision(StepPass):
         c.acc_dq = wp.zeros((n, 3), dtype=wp.int64, device=d)
         c.acc_n = wp.zeros(n, dtype=int, device=d)
         c.lmax = wp.zeros(1, dtype=float, device=d)
-        c.rd = wp.zeros(self.model.world_count, dtype=float, device=d)
+        w = self.model.world_count
+        c.rd = wp.zeros(w, dtype=float, device=d)
+        c.ref_acc = wp.zeros((w, 3), dtype=wp.int64, device=d)
+        c.ref = wp.zeros(w, dtype=wp.vec3, device=d)
+        c.ref_det = wp.zeros(w, dtype=wp.vec3, device=d)
         return c
 
     def schedule(self, dt: float) -> tuple[float, int]:
@@ -169,6 +173,17 @@ class SelfCollision(StepPass):
         for launch in self._substep_launches(state_in, state_out, control, dt):
             launch.launch()
 
+    def _reference_launches(self, state_in, state_out, control):
+        """The copies' common motion this substep (the mean of the solver's proposal), that the bounds are
+        relative to."""
+        d, c, w = self.device, self.contacts, self.model.world_count
+        return [
+            wp.launch(self_collide.sum_displacement, dim=self.particle_count,
+                      inputs=[control.params, state_in.particle_q, state_out.particle_q, c], device=d, record_cmd=True),
+            wp.launch(self_collide.mean_displacement, dim=w, inputs=[self.model.particles_per_world, c], device=d,
+                      record_cmd=True),
+        ]  # fmt: skip
+
     def _substep_launches(self, state_in, state_out, control, dt):
         """The response and clamp launches of a substep from ``state_in`` into ``state_out``, recorded once per
         pair of states: packing the two structs' arguments cost more than the kernels on the CPU device."""
@@ -177,7 +192,7 @@ class SelfCollision(StepPass):
         launches = self._launches.get(key)
         if launches is None:
             d, n, e = self.device, self.particle_count, self.edge_count
-            launches = []
+            launches = self._reference_launches(state_in, state_out, control)
             for it in range(iterations):
                 launches.append(
                     wp.launch(
@@ -200,6 +215,15 @@ class SelfCollision(StepPass):
                         record_cmd=True,
                     )
                 )
+            launches.append(
+                wp.launch(
+                    self_collide.advance_reference,
+                    dim=self.model.world_count,
+                    inputs=[self.contacts],
+                    device=d,
+                    record_cmd=True,
+                )  # fmt: skip
+            )
             self._launches[key] = launches
         return launches
 
@@ -209,6 +233,7 @@ class SelfCollision(StepPass):
         d, c, q = self.device, self.contacts, state.particle_q
         c.lmax.zero_()
         c.rd.zero_()
+        c.ref_det.zero_()
         if self.edge_count:
             wp.launch(
                 self_collide.measure_edges,

@@ -10,7 +10,9 @@ of every primitive within ``rd``. Each vertex keeps its nearest ``capacity`` VT 
 
 The guarantee (the conservative bound of VBD, Chen et al. 2024). A pair moves linearly within a substep; if
 every member of a pair at distance ``d`` moves by less than ``d / 2``, their distance stays positive, so the
-pair cannot cross. Each substep, every vertex's displacement is limited to ``gamma`` (< 1/2) times
+pair cannot cross; and the same holds for displacements relative to any motion ``m`` that all members share.
+Each substep, every vertex's displacement relative to its copy's mean displacement ``m`` (of the solver's
+proposal, summed in fixed point) is limited to ``gamma`` (< 1/2) times
 
 - ``near``: the least substep-start distance of the listed pairs it belongs to, and
 - ``far`` (accumulated since the detection): the least detection-time distance of the pairs it belongs to
@@ -85,6 +87,12 @@ class Contacts:
     """Longest edge at the last detection [m], shape (1,) (all copies: it only widens queries)."""
     rd: wp.array[float]
     """Detection range [m] of each copy, shape (world_count,): its thickest particle's times ``range_factor``."""
+    ref_acc: wp.array2d[wp.int64]
+    """Sum of each copy's proposed substep displacements, fixed point, shape (world_count, 3)."""
+    ref: wp.array[wp.vec3]
+    """Each copy's mean proposed displacement this substep [m]: the common motion the bounds are relative to."""
+    ref_det: wp.array[wp.vec3]
+    """Each copy's common motion since the last detection [m]."""
 
 
 @wp.func
@@ -518,6 +526,28 @@ def fixed_vec(acc: wp.array2d[wp.int64], i: int):
 
 
 @wp.kernel(grid_stride=False)
+def sum_displacement(params: Params, q_in: wp.array[wp.vec3], q: wp.array[wp.vec3], contacts: Contacts):
+    """Adds each particle's proposed substep displacement to its copy's sum (fixed point: order independent)."""
+    i = wp.tid()
+    add_fixed(contacts.ref_acc, i // params.particles_per_world, q[i] - q_in[i])
+
+
+@wp.kernel(grid_stride=False)
+def mean_displacement(particles_per_world: int, contacts: Contacts):
+    """Each copy's mean proposed displacement, the reference of its bounds this substep; the sum is reset."""
+    w = wp.tid()
+    contacts.ref[w] = fixed_vec(contacts.ref_acc, w) * (1.0 / float(particles_per_world))
+    for k in range(3):
+        contacts.ref_acc[w, k] = wp.int64(0)
+
+
+@wp.kernel(grid_stride=False)
+def advance_reference(contacts: Contacts):
+    w = wp.tid()
+    contacts.ref_det[w] = contacts.ref_det[w] + contacts.ref[w]
+
+
+@wp.kernel(grid_stride=False)
 def finish_contacts(
     # Control:
     params: Params,
@@ -547,18 +577,22 @@ def finish_contacts(
             contacts.acc_dq[i, k] = wp.int64(0)
         contacts.acc_n[i] = 0
     if clamp != 0:
+        # The bounds hold the motion relative to the copy's common motion ``m`` (any motion shared by every
+        # member of a pair leaves their distance as it is): a sheet falling or sliding as a whole is not held.
+        world = i // params.particles_per_world
+        m = contacts.ref[world]
         x0 = q_in[i]
-        step = x - x0
+        step = x - x0 - m
         s = wp.float32(1.0)
         length = wp.length(step)
         limit = gamma * contacts.near[i]
         contacts.near[i] = FAR
         if length > limit:
             s = limit / length
-        # Stay inside the ball of radius gamma * far around the detection position: the larger root s of
-        # |c + s step|^2 = ball^2 (c: the start's offset, inside the ball).
+        # Stay inside the ball of radius gamma * far around the detection position, moved with the common
+        # motion since: the larger root s of |c + s step|^2 = ball^2 (c: the start's offset, inside the ball).
         ball = gamma * contacts.far[i]
-        c = x0 - contacts.q_det[i]
+        c = x0 - contacts.q_det[i] - contacts.ref_det[world]
         if wp.length(c + step * s) > ball:
             qa = wp.dot(step, step)
             qb = wp.dot(c, step)
@@ -569,7 +603,7 @@ def finish_contacts(
                 root = (-qb + wp.sqrt(disc)) / qa
             s = wp.clamp(root, 0.0, s)
         if s < 1.0:
-            kept = x0 + step * s
+            kept = x0 + m + step * s
             v -= x - kept  # the motion removed is removed from the displacement too
             x = kept
     q[i] = x

@@ -191,3 +191,20 @@ def test_cuda_graph_no_crossings_deterministic(has_cuda):
             assert _crossings(sim.positions().astype(np.float64), cloths) == 0
         runs.append(sim.positions(copy=True))
     assert np.array_equal(runs[0], runs[1])
+
+
+@pytest.mark.parametrize("integrator", ["implicit", "verlet"])
+def test_a_sheet_falling_alone_falls_as_without_it(integrator):
+    """The bounds hold the motion relative to the copy's common motion: a flat sheet in free fall, its own
+    vertices and triangles within the detection range of each other, falls as it does without self-collision
+    (held in absolute terms, the implicit integrator's 2 substeps a frame left it 0.36 m behind after 20 frames)."""
+
+    def fall(on):
+        cloth = cw.Cloth(name="c", resolution=(16, 16), size=(0.3, 0.3), center=(0.0, 1.5, 0.0), orientation="xz",
+                         mass=0.05, thickness=0.01)  # fmt: skip
+        scene = cw.Scene(simulation=cw.Simulation(integrator=integrator, self_collision=on), cloths=[cloth])
+        sim = cw.Simulator.from_scene(scene, device="cpu")
+        sim.step(20)
+        return sim.positions()
+
+    np.testing.assert_allclose(fall(True), fall(False), atol=1e-5)
