@@ -16,18 +16,38 @@ FRAMES = 10
 EVERY = 4
 
 
+# Stiffness swept over the copies: a shard's own auto substeps (19 for copies 0-1, 26 for 6-7) differ from the
+# batch's (26), so only a shard run at the batch's count gives its bits. The sphere moves from frame 3 on: its
+# translate is time-sampled across a clip and checkpoint boundary.
+KE = [200.0, 5000.0]
+KEYFRAMES = [[0.0, [0.0, 0.5, 0.0]], [0.05, [0.0, 0.5, 0.0]], [0.15, [0.2, 0.6, 0.0]]]
+SCENE_TOML = (
+    "[simulation]\nfps = 60\nframes = 10\n"
+    '[[cloth]]\nname = "sheet"\nresolution = [6, 6]\nsize = [1.0, 1.0]\ncenter = [0.0, 1.0, 0.0]\n'
+    'mass = 0.2\npin = "top-corners"\n'
+    f"[[sphere]]\ncenter = [0.0, 0.5, 0.0]\nradius = 0.3\nkeyframes = {KEYFRAMES}\n[[plane]]\n"
+    '[batch]\ncount = 8\nspacing = [2.0, 0.0, 0.0]\n[batch.vary]\n"sphere.0.radius" = { linspace = [0.2, 0.4] }\n'
+    f'"cloth.sheet.stretch.ke" = {{ linspace = {KE} }}\n'
+)
+
+
 def sweep_scene(copies=8, frames=FRAMES):
     return cw.Scene(
         simulation=cw.Simulation(fps=60, frames=frames),
         cloths=[cw.Cloth(name="sheet", resolution=(6, 6), size=(1, 1), center=(0, 1, 0), mass=0.2, pin="top-corners")],
-        spheres=[cw.Sphere(center=(0, 0.5, 0), radius=0.3)],
+        spheres=[cw.Sphere(center=(0, 0.5, 0), radius=0.3, keyframes=KEYFRAMES)],
         planes=[cw.Plane()],
-        batch=cw.Batch(count=copies, spacing=(2.0, 0, 0), vary={"sphere.0.radius": {"linspace": [0.2, 0.4]}}),
+        batch=cw.Batch(
+            count=copies,
+            spacing=(2.0, 0, 0),
+            vary={"sphere.0.radius": {"linspace": [0.2, 0.4]}, "cloth.sheet.stretch.ke": {"linspace": KE}},
+        ),
     )
 
 
 def stage_copies(path):
-    """{mesh prim path: (points (frames, n, 3), copy translate, sphere radius)} of a cloth-warp stage."""
+    """{mesh prim path: (points (frames, n, 3), velocities (frames, n, 3), copy translate, sphere translates
+    (frames, 3), sphere radii (frames,))} of a cloth-warp stage, every time code of it."""
     from pxr import Usd, UsdGeom
 
     stage = Usd.Stage.Open(str(path))
@@ -39,8 +59,10 @@ def stage_copies(path):
             points = np.array([np.asarray(mesh.GetPointsAttr().Get(t)) for t in times])
             velocities = np.array([np.asarray(mesh.GetVelocitiesAttr().Get(t)) for t in times])
             translate = prim.GetParent().GetAttribute("xformOp:translate").Get()
-            radius = prim.GetParent().GetChild("sphere_0").GetAttribute("radius").Get(len(times) - 1)
-            copies[str(prim.GetPath())] = (points, velocities, tuple(translate), radius)
+            sphere = prim.GetParent().GetChild("sphere_0")
+            centers = np.array([tuple(sphere.GetAttribute("xformOp:translate").Get(t)) for t in times])
+            radii = np.array([sphere.GetAttribute("radius").Get(t) for t in times])
+            copies[str(prim.GetPath())] = (points, velocities, tuple(translate), centers, radii)
     return copies
 
 
@@ -57,10 +79,12 @@ def single(tmp_path_factory):
 def assert_same_copies(expected, path):
     got = stage_copies(path)
     assert sorted(got) == sorted(expected) and len(got) == 8
-    for prim, (points, velocities, translate, radius) in expected.items():
-        assert np.array_equal(got[prim][0], points), prim  # bitwise: the same float32s
+    for prim, (points, velocities, translate, centers, radii) in expected.items():
+        assert len(points) == FRAMES + 1, prim
+        assert np.array_equal(got[prim][0], points), prim  # bitwise: the same float32s, every frame
         assert np.array_equal(got[prim][1], velocities), prim
-        assert got[prim][2] == translate and got[prim][3] == radius, prim
+        assert got[prim][2] == translate, prim
+        assert np.array_equal(got[prim][3], centers) and np.array_equal(got[prim][4], radii), prim
 
 
 def test_split_is_contiguous_and_checked():
@@ -88,6 +112,8 @@ def test_two_local_processes_give_the_single_run(single, tmp_path):
 def test_a_killed_local_worker_resumes_from_its_checkpoint(single, tmp_path, monkeypatch):
     marker = tmp_path / "died"
     monkeypatch.setenv("CLOTH_WARP_SHARD_FAULT", f"2:6:{marker}")
+    # It dies while sending: through a queue the workers shared, the others then blocked for ever on its lock.
+    monkeypatch.setenv("CLOTH_WARP_SHARD_FAULT_REPORTS", "20000")
     result = run_sharded(sweep_scene(), tmp_path / "run.usdc", shards=4, devices="cpu,cpu", checkpoint_every=EVERY)
     assert marker.exists()
     assert [r["resumed_at"] for r in result.results] == [0, 0, 4, 0]
@@ -175,13 +201,7 @@ def test_ray_missing_is_named(tmp_path, monkeypatch):
 
 def test_command_line_devices_cpu_cpu(single, tmp_path):
     scene = tmp_path / "scene.toml"
-    scene.write_text(
-        "[simulation]\nfps = 60\nframes = 10\n"
-        '[[cloth]]\nname = "sheet"\nresolution = [6, 6]\nsize = [1.0, 1.0]\ncenter = [0.0, 1.0, 0.0]\n'
-        'mass = 0.2\npin = "top-corners"\n'
-        "[[sphere]]\ncenter = [0.0, 0.5, 0.0]\nradius = 0.3\n[[plane]]\n"
-        '[batch]\ncount = 8\nspacing = [2.0, 0.0, 0.0]\n[batch.vary]\n"sphere.0.radius" = { linspace = [0.2, 0.4] }\n'
-    )
+    scene.write_text(SCENE_TOML)
     result = run_cli("run", str(scene), "--out", "run.usda", "--devices", "cpu,cpu", cwd=tmp_path)
     assert result.returncode == 0, result.stderr
     assert "8 copies in 2 shards on cpu, cpu" in result.stderr.splitlines()[-1]

@@ -19,8 +19,10 @@ from cloth_warp.errors import ClothWarpError, SimulationError
 from .plan import Shard, sub_scene
 
 # Testing hook (fault injection): "SHARD:FRAME:MARKER" makes the worker of shard SHARD exit at once (os._exit)
-# after frame FRAME unless the file MARKER exists, which it creates first: only the first attempt dies.
+# after frame FRAME unless the file MARKER exists, which it creates first: only the first attempt dies. With
+# FAULT_REPORTS_ENV = N (read in the worker) it reports its progress N times first, to die with messages in flight.
 FAULT_ENV = "CLOTH_WARP_SHARD_FAULT"
+FAULT_REPORTS_ENV = "CLOTH_WARP_SHARD_FAULT_REPORTS"
 
 
 class RetriableShardError(RuntimeError):
@@ -54,13 +56,15 @@ class ShardJob:
     options: dict = field(default_factory=dict)
 
 
-def _fault_check(job: ShardJob, frame: int):
+def _fault_check(job: ShardJob, frame: int, report):
     if not job.fault:
         return
     shard, at, marker = job.fault.split(":", 2)
     if int(shard) == job.shard.index and int(at) == frame and not os.path.exists(marker):
         with open(marker, "w") as f:
             f.write(f"shard {shard} died at frame {at}\n")
+        for _ in range(int(os.environ.get(FAULT_REPORTS_ENV, 0)) if report is not None else 0):
+            report(job.shard.index, frame)
         os._exit(17)
 
 
@@ -232,7 +236,7 @@ def _loop(job: ShardJob, sim, sink, every: int, report):
         while sim.frame < job.frames:
             sim.step()
             emit()
-            _fault_check(job, sim.frame)
+            _fault_check(job, sim.frame, report)
         if exporter is not None:
             exporter.finish()
             sink.close()
