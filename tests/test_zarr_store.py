@@ -5,7 +5,7 @@ the topology beside them."""
 import numpy as np
 import pytest
 from helpers import run_cli
-from test_shard import EVERY, FRAMES, sweep_scene
+from test_shard import EVERY, FRAMES, SCENE_TOML, sweep_scene
 
 import cloth_warp as cw
 from cloth_warp.scaleout import run_sharded
@@ -35,7 +35,10 @@ def test_three_uneven_shards_write_one_store(simulated, tmp_path):
     assert np.array_equal(data["positions"], positions)
     assert np.array_equal(data["velocities"], velocities)
     assert np.array_equal(data["parameters"]["sphere.0.radius"], np.linspace(0.2, 0.4, 8))
-    assert np.array_equal(data["sphere_radii"][-1, :, 0], np.linspace(0.2, 0.4, 8))
+    samples = (FRAMES + 1, 8)
+    assert np.array_equal(data["sphere_radii"][..., 0], np.broadcast_to(np.linspace(0.2, 0.4, 8), samples))
+    centers = np.array([sweep_scene().spheres[0].center_at(t / 60) for t in range(FRAMES + 1)])  # keyframed
+    assert np.array_equal(data["sphere_centers"][..., 0, :], np.broadcast_to(centers[:, None], (*samples, 3)))
     assert np.array_equal(data["topology"]["sheet"]["faces"], sim.model.cloths[0].triangles)
     attrs = data["attrs"]
     assert attrs["complete"] and attrs["shards"] == [[0, 3], [3, 6], [6, 8]] and attrs["substeps"] == sim.substeps
@@ -58,13 +61,7 @@ def test_a_killed_worker_resumes_into_the_store(simulated, tmp_path, monkeypatch
 def test_command_line_zarr_without_shards(simulated, tmp_path):
     positions, _, _ = simulated
     scene = tmp_path / "scene.toml"
-    scene.write_text(
-        "[simulation]\nfps = 60\nframes = 10\n"
-        '[[cloth]]\nname = "sheet"\nresolution = [6, 6]\nsize = [1.0, 1.0]\ncenter = [0.0, 1.0, 0.0]\n'
-        'mass = 0.2\npin = "top-corners"\n'
-        "[[sphere]]\ncenter = [0.0, 0.5, 0.0]\nradius = 0.3\n[[plane]]\n"
-        '[batch]\ncount = 8\nspacing = [2.0, 0.0, 0.0]\n[batch.vary]\n"sphere.0.radius" = { linspace = [0.2, 0.4] }\n'
-    )
+    scene.write_text(SCENE_TOML)
     result = run_cli("run", str(scene), "--out", "run.zarr", cwd=tmp_path)
     assert result.returncode == 0, result.stderr
     assert "8 copies in 1 shard on cpu" in result.stderr.splitlines()[-1]
