@@ -468,10 +468,12 @@ def scene_uvs(scene) -> dict:
 # The writer.
 
 
-def prim_paths(model):
+def prim_paths(model, first_copy: int = 0, batch_copies: int | None = None):
     """``(roots, mesh paths, sphere paths)``: per world its root prim (``/World``, or ``/World/copy_NNNN`` in a
-    batch), its cloths' mesh paths and its spheres' paths."""
-    roots = ["/World" if model.world_count == 1 else f"/World/copy_{w:04d}" for w in range(model.world_count)]
+    batch), its cloths' mesh paths and its spheres' paths. World ``w`` is copy ``first_copy + w`` of a batch of
+    ``batch_copies`` (default: the model's own worlds)."""
+    batched = (model.world_count if batch_copies is None else batch_copies) > 1
+    roots = [f"/World/copy_{first_copy + w:04d}" if batched else "/World" for w in range(model.world_count)]
     meshes = [[f"{root}/{_prim_name(c.name)}" for c in model.cloths] for root in roots]
     spheres = [[f"{root}/sphere_{k}" for k in range(model.spheres_per_world)] for root in roots]
     return roots, meshes, spheres
@@ -495,6 +497,18 @@ class UsdWriter:
             model's. Planes and the box are written once when every copy has the same, else per copy.
         workers: processes that build clip layers; ``None`` picks (some for large chunks, none for small
             ones or flat files), ``0`` builds them in this process. The files are the same either way.
+        first_copy: the batch copy that the model's world 0 is (a shard of a batch writes copies
+            ``first_copy ..``): its prim paths ``/World/copy_NNNN`` and translations ``NNNN * spacing`` are those
+            of the single-process file of the whole batch.
+        batch_copies: copies in the whole batch (default: the model's worlds); above 1 every world gets a copy
+            root, even a model of one world.
+        clip_dir: the folder of the clip layers while the run lasts (default: a temporary one beside the file);
+            :meth:`close` moves it to ``STEM.clips/``. A writer resumed with :meth:`adopt` names the folder of the
+            writer it continues.
+
+    A run that checkpoints at clip boundaries resumes its writer: :meth:`sync` then :meth:`state` after the
+    checkpoint's frame is written; after a failure :meth:`abandon` keeps the clip layers saved so far, and a new
+    writer on the same ``clip_dir`` continues with :meth:`adopt`, writing the same files as an uninterrupted one.
     """
 
     def __init__(
@@ -510,10 +524,15 @@ class UsdWriter:
         uvs: dict | None = None,
         planes=None,
         workers: int | None = None,
+        first_copy: int = 0,
+        batch_copies: int | None = None,
+        clip_dir=None,
     ):
         from pxr import Sdf, Usd, UsdGeom
 
         self.path = os.fspath(path)
+        self.first_copy = int(first_copy)
+        self.batch_copies = model.world_count if batch_copies is None else int(batch_copies)
         self.model = model
         self.fps = float(fps)
         self.spacing = np.asarray(spacing, np.float64)
@@ -533,14 +552,14 @@ class UsdWriter:
         folder, base = os.path.split(os.path.abspath(self.path))
         stem, self.ext = os.path.splitext(base)
         self._tmp_stem = os.path.join(folder, f".{stem}.tmp{os.getpid()}")
-        self.clip_dir = self._tmp_stem + ".clips"
+        self.clip_dir = os.path.abspath(os.fspath(clip_dir)) if clip_dir is not None else self._tmp_stem + ".clips"
         self.clip_files: list[str] = []
         self.first_time: int | None = None
         self.last_time: int | None = None
         self._closed = False
 
         w_count, s_count = model.world_count, model.spheres_per_world
-        self.roots, self.mesh_paths, self.sphere_paths = prim_paths(model)
+        self.roots, self.mesh_paths, self.sphere_paths = prim_paths(model, self.first_copy, self.batch_copies)
         ppw = model.particles_per_world
         self._meshes = [
             (self.mesh_paths[w][k], w * ppw + c.particle_start, w * ppw + c.particle_start + c.particle_count)
@@ -738,9 +757,9 @@ class UsdWriter:
             else:
                 uvs.append(self.uvs.get(c.name))
         for w in range(m.world_count):
-            if m.world_count > 1:
+            if self.batch_copies > 1:
                 xf = UsdGeom.Xform.Define(stage, self.roots[w])
-                xf.AddTranslateOp().Set(Gf.Vec3d(*(self.spacing * w)))
+                xf.AddTranslateOp().Set(Gf.Vec3d(*(self.spacing * (self.first_copy + w))))
             for k, c in enumerate(m.cloths):
                 mesh = UsdGeom.Mesh.Define(stage, self.mesh_paths[w][k])
                 mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(c.triangles), 3, np.int32)))
@@ -914,6 +933,54 @@ class UsdWriter:
                 if extent is not None:
                     extent.default = Vt.Vec3fArray([Gf.Vec3f(-r, -r, -r), Gf.Vec3f(r, r, r)])
         manifest.Save()
+
+    # ------------------------------------------------------------------------------------------------
+    # Resuming at a clip boundary.
+
+    # What a writer knows of the spheres so far, besides the clip layers saved.
+    _STATE = ("center_from", "radius_from", "_first_centers", "_first_radii", "_last_centers", "_last_radii")
+
+    def sync(self):
+        """Waits until every clip layer handed over so far is saved (before a checkpoint is taken)."""
+        if self._workers is not None:
+            self._workers.wait()
+
+    def state(self) -> dict:
+        """What a writer resumed after the last frame written needs to write the same files (numpy arrays and
+        numbers; call :meth:`sync` first so that the clip layers it counts are on disk)."""
+        state = {k.strip("_"): getattr(self, k) for k in self._STATE if getattr(self, k) is not None}
+        state.update(first_time=self.first_time, last_time=self.last_time, clip_count=len(self.clip_files))
+        return state
+
+    def adopt(self, state: dict, frame: int):
+        """Continues the writer whose :meth:`state` was taken right after time code ``frame`` was written, on the
+        same ``clip_dir``: its clip layers of the time codes before ``frame`` are kept, and the frames from
+        ``frame`` on are written anew. ``frame`` must start a clip.
+
+        Raises:
+            ValueError: ``frame`` is not a clip boundary. FileNotFoundError: a kept clip layer is missing.
+        """
+        if not self.clips or self.chunk_frames <= 0 or (frame - int(state["first_time"])) % self.chunk_frames:
+            raise ValueError("a writer resumes at a clip boundary only")
+        for key in self._STATE:
+            if key.strip("_") in state:
+                setattr(self, key, np.asarray(state[key.strip("_")]).copy())
+        self.first_time = int(state["first_time"])
+        self.last_time = int(frame) - 1
+        count = (frame - self.first_time) // self.chunk_frames
+        self.clip_files = [os.path.join(self.clip_dir, f"chunk_{k:05d}.usdc") for k in range(count)]
+        missing = [f for f in self.clip_files if not os.path.isfile(f)]
+        if missing:
+            raise FileNotFoundError(f"clip layers of the earlier writer are missing: {missing[0]}")
+
+    def abandon(self):
+        """Stops the clip workers and leaves the clip layers saved so far in ``clip_dir`` for a writer that
+        continues this one (:meth:`adopt`); the writer is closed."""
+        self._closed = True
+        self._chunk = None
+        if self._workers is not None:
+            self._workers.stop()
+            self._workers = None
 
     def wait_for_workers(self):
         """Waits until the worker processes (if any) have started: they import USD, a second or so, while the

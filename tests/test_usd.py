@@ -81,6 +81,56 @@ def test_clip_chunks_are_on_disk_while_running(tmp_path):
     validate_usd(tmp_path / "s.usda", expected_samples=5)
 
 
+def _write(writer, frames, start=0):
+    for t, (q, v, c) in enumerate(frames[start:], start):
+        writer.write_frame(t, q, c, velocities=v)
+
+
+def test_a_writer_of_some_copies_resumed_at_a_clip_boundary_writes_the_same_files(tmp_path):
+    """The interface a shard writer uses: ``first_copy``/``batch_copies`` give copy 3's prim paths and translate of
+    an 8-copy batch to a one-world model; ``state``/``abandon``/``adopt`` on one ``clip_dir`` resume at frame 4
+    (the keyframed sphere moving since frame 1) and write byte-identical files."""
+    from pxr import Usd
+
+    from cloth_warp.usd import UsdWriter
+
+    sim = _scene_sim()
+    frames = []
+    for _ in range(7):
+        frames.append(
+            (
+                sim.positions(copy=True),
+                sim.velocities(copy=True),
+                [[s.center_at(sim.frame / sim.fps) for s in sim.model.spheres]],
+            )
+        )
+        sim.step()
+    options = dict(fps=sim.fps, spacing=(2.0, 0.0, 0.0), chunk_frames=2, first_copy=3, batch_copies=8)
+    whole = UsdWriter(tmp_path / "whole.usdc", sim.model, clip_dir=tmp_path / "whole.chunks", **options)
+    _write(whole, frames)
+    whole.close()
+
+    first = UsdWriter(tmp_path / "split.usdc", sim.model, clip_dir=tmp_path / "split.chunks", **options)
+    _write(first, frames[:5])  # frame 4 starts the third clip
+    first.sync()
+    state = first.state()
+    first.abandon()
+    second = UsdWriter(tmp_path / "split.usdc", sim.model, clip_dir=tmp_path / "split.chunks", **options)
+    second.adopt(state, 4)
+    _write(second, frames, start=4)
+    second.close()
+    for name in ["", ".topology", ".manifest"] + [f".clips/chunk_{k:05d}" for k in range(4)]:
+        whole_bytes = (tmp_path / f"whole{name}.usdc").read_bytes()
+        assert (tmp_path / f"split{name}.usdc").read_bytes() == whole_bytes.replace(b"whole", b"split"), name
+    stage = Usd.Stage.Open(str(tmp_path / "whole.usdc"))
+    assert stage.GetPrimAtPath("/World/copy_0003/a").IsValid()
+    assert tuple(stage.GetPrimAtPath("/World/copy_0003").GetAttribute("xformOp:translate").Get()) == (6.0, 0.0, 0.0)
+    other = UsdWriter(tmp_path / "other.usdc", sim.model, **options)
+    with pytest.raises(ValueError, match="clip boundary"):
+        other.adopt(state, 3)
+    other.discard()
+
+
 def test_batch_copies_are_laid_out_by_spacing(tmp_path):
     from pxr import UsdGeom
 
