@@ -5,16 +5,18 @@ Within each batch copy every cloth collides with itself and with the copy's othe
 each other (the hash grid is grouped by copy), whatever their coordinates. Layers are kept at least the pair's
 thickness apart: the larger ``Cloth.thickness`` of the primitives' vertices (the same distance a particle keeps
 from a collider). Detection runs at the first substep of every frame and then every ``interval`` substeps, with
-a range ``rd`` of three thicknesses (more for long substeps) that the bound on each vertex's motion makes safe:
+a range ``rd`` of 1.5 thicknesses (more for long substeps) that the bound on each vertex's motion makes safe:
 no pair that detection did not list can come within reach before the next detection.
 
 What is guaranteed: no vertex-triangle or edge-edge pair of one copy that shares no vertex, and was not within
-thickness in the rest shape, crosses during a substep (up to float32 rounding of the distances), because no
-member of a pair moves by more than ``GAMMA`` (< 1/2) of the pair's distance. The cost of the guarantee: a
-vertex moves at most ``GAMMA`` times its distance to the nearest primitive per substep, so with long substeps
-(the implicit integrator at a few substeps a frame) a fast cloth near itself is slowed down; with the explicit
-solver's substeps the bound is far above the motion. What is not guaranteed: the separation, which the response
-restores over a few substeps after an impact (a pair can be closer than its thickness, never crossed).
+``pi / 2`` thicknesses in the rest shape (closer, only a fold tighter than the thickness brings them together),
+crosses during a substep (up to float32 rounding of the distances), because no member of a pair moves, relative
+to the copy's common motion, by more than ``GAMMA`` (< 1/2) of the pair's distance. The cost of the guarantee:
+near another layer a vertex moves at most ``GAMMA`` times the gap per substep (relative to the copy's mean
+motion, so a cloth falling or sliding as a whole is not held back), so with long substeps (the implicit
+integrator at a few substeps a frame) fast folding is slowed down; with the explicit solver's substeps the bound
+is far above the motion. What is not guaranteed: the separation, which the response restores over a few
+substeps after an impact (a pair can be closer than its thickness, never crossed).
 """
 
 from __future__ import annotations
@@ -30,9 +32,10 @@ from .solvers.base import StepPass
 
 GAMMA = 0.4
 """Fraction of its distance to the nearest primitive a vertex may move in one substep (VBD uses 0.4; < 0.5)."""
-RANGE_THICKNESSES = 3.0
+RANGE_THICKNESSES = 1.5
 """Detection range in thicknesses (each copy's thickest particle's): pairs closer are listed and bound each
-substep."""
+substep. Below the rest-shape exclusion (``pi / 2``), so a flat sheet's own neighbours are never listed: at 3, a
+32^2-64^2 sheet's lists filled with them and the response cost 18x the substep on the CPU (0.5x at 1.5)."""
 DETECT_PERIOD = 1.0e-3
 """Time [s] between two detections (at least one substep, at most ``MAX_INTERVAL``; every frame starts with one)."""
 SPEED = 3.0

@@ -36,6 +36,10 @@ wp.set_module_options({"enable_backward": False})
 FIXED_POINT = 4294967296.0
 """Fixed-point units per metre of the correction sums (2^32: resolution 2.3e-10 m, range 2e9 m)."""
 FAR = 1.0e30
+REST_EXCLUSION = wp.constant(1.5707964)
+"""Pairs of one cloth closer than this many thicknesses in the rest shape are never listed: two points of a fabric
+``g`` apart along it meet within a thickness ``t`` only where it folds with a radius of ``t / 2`` or less
+(``g = pi r``), a fold tighter than the layers it keeps apart; in-plane neighbours are not contacts."""
 
 
 @wp.struct
@@ -276,8 +280,8 @@ def detect_vertex_triangle(
             if topo.cloth[l] == topo.cloth[tv[0]]:
                 h = max4(rp, params.radius[ia], params.radius[ib], params.radius[ic])
                 r = topo.rest
-                if vt_distance(r[l], r[tv[0]], r[tv[1]], r[tv[2]]) < h:
-                    continue  # in contact at rest: part of the fabric, not a contact
+                if vt_distance(r[l], r[tv[0]], r[tv[1]], r[tv[2]]) < REST_EXCLUSION * h:
+                    continue  # near at rest: only a fold tighter than the thickness brings it within reach
             count, out, out_d = insert_pair(contacts.vt_tri, contacts.vt_dist, i, count, t, d, capacity)
             if out >= 0:
                 ov = topo.tri[out]
@@ -343,7 +347,7 @@ def detect_edge_edge(
         if topo.cloth[ev[0]] == topo.cloth[fv[0]]:
             h = wp.max(he, wp.max(params.radius[base + fv[0]], params.radius[base + fv[1]]))
             r = topo.rest
-            if wp.closest_point_edge_edge(r[ev[0]], r[ev[1]], r[fv[0]], r[fv[1]], 1.0e-12)[2] < h:
+            if wp.closest_point_edge_edge(r[ev[0]], r[ev[1]], r[fv[0]], r[fv[1]], 1.0e-12)[2] < REST_EXCLUSION * h:
                 continue
         count, out, out_d = insert_pair(contacts.ee_edge, contacts.ee_dist, ge, count, f, d, capacity)
         if out >= 0:
