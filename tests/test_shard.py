@@ -171,6 +171,9 @@ def test_in_memory_shards_give_the_single_simulator(tmp_path):
         (["--shards", "9"], "--shards: 9 shards for 8 copies"),
         (["--devices", "cpu,gpu7"], "--devices: unknown device 'gpu7'"),
         (["--shards", "2", "--checkpoint", "ck.npz"], "--checkpoint: a sharded run checkpoints each shard"),
+        # Ray itself retries an address where nothing answers for minutes, printing as it goes:
+        (["--shards", "2", "--ray", "127.0.0.1:1"], "--ray: nothing answers at '127.0.0.1:1'"),
+        (["--shards", "2", "--ray", "nonsense"], "--ray: 'nonsense' is no Ray address"),
     ],
 )
 def test_bad_options_are_one_line_and_write_nothing(tmp_path, args, message):

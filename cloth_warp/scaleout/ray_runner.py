@@ -41,6 +41,28 @@ def _analyze_task(scene, device):
     return batch_substeps(scene, device)
 
 
+CONNECT_TIMEOUT = 10.0
+"""Seconds to wait for an explicit Ray address to answer before refusing it (Ray itself retries for minutes)."""
+
+
+def check_address(address, timeout: float = CONNECT_TIMEOUT):
+    """Refuses (SceneError naming ``--ray``) an explicit ``HOST:PORT`` or ``ray://HOST:PORT`` address where nothing
+    accepts a connection within ``timeout`` seconds; ``None`` and ``"auto"`` are left to Ray."""
+    import socket
+
+    if not isinstance(address, str) or address in ("", "auto", "local"):
+        return
+    hostport = address.split("://", 1)[-1].rstrip("/")
+    host, sep, port = hostport.rpartition(":")
+    if not sep or not port.isdigit():
+        raise SceneError("--ray", f"{address!r} is no Ray address: give HOST:PORT, ray://HOST:PORT or auto")
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout).close()
+    except OSError as err:
+        why = err.strerror or err
+        raise SceneError("--ray", f"nothing answers at {address!r} ({why}); is the cluster up?") from None
+
+
 class RayRunner:
     """Connects to Ray at ``address`` (``None``: ``RAY_ADDRESS`` or a new local cluster; one already initialised in
     this process is used as it is) and runs shard jobs there, ``gpus`` (0 or 1) GPUs a task."""
@@ -49,6 +71,7 @@ class RayRunner:
         self.ray = import_ray()
         self.owns = not self.ray.is_initialized()
         if self.owns:
+            check_address(address)
             self.ray.init(address=address, include_dashboard=False, log_to_driver=False, logging_level="ERROR")
         if gpus is None:
             gpus = 1 if self.ray.cluster_resources().get("GPU", 0) > 0 else 0
