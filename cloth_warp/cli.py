@@ -341,6 +341,8 @@ def _simulate(args) -> int:
             f"(setup {setup:.2f} s and kernel compilation {compile_s:.2f} s before) -> {path}",
             file=sys.stderr,
         )
+        for warning in sim.warnings():
+            print(f"cloth-warp: warning: {warning}", file=sys.stderr)
     return 0
 
 

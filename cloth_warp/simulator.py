@@ -243,6 +243,11 @@ class Simulator:
         self._graphs.clear()
         self._checks.clear()
 
+    def warnings(self) -> list[str]:
+        """What the run's corrections after every substep report that went wrong so far (reads the device): e.g.
+        frames where strain limiting stopped at its cap with an edge still past ``max_strain``."""
+        return [w for p in self.solver.passes for w in ([p.warning()] if hasattr(p, "warning") else []) if w]
+
     def stability_summary(self) -> str:
         """One line: the substeps in use and the stability limit."""
         return self.report.describe(self.substeps)

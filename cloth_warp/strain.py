@@ -123,6 +123,16 @@ class StrainLimit(StepPass):
         """Frames so far whose end-of-frame loop reached its cap with an edge still past its bound."""
         return int(self.rounds.numpy()[1])
 
+    def warning(self) -> str | None:
+        """A line for the run's summary when a frame ended at the cap, else None."""
+        n = self.capped_frames
+        if not n:
+            return None
+        return (
+            f"strain limiting stopped at its cap ({self.max_rounds} checks, {ROUND_SWEEPS} sweeps apart) in {n} frame"
+            f"{'s' if n != 1 else ''}: some edges were left past max_strain there"
+        )
+
     @property
     def last_rounds(self) -> int:
         """Rounds (checks) the last frame's end-of-frame loop took."""

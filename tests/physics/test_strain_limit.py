@@ -146,3 +146,14 @@ def test_tethers_reach_the_nearest_pins_at_rest_distance():
                 np.minimum.at(dist[k], edges[:, b], dist[k, edges[:, a]] + w)
     np.testing.assert_allclose(rest, dist.min(axis=0)[particle], rtol=1e-9)
     assert np.all(rest >= np.linalg.norm(x[particle] - x[pin], axis=1) - 1e-12)
+
+
+def test_a_frame_at_the_cap_is_reported():
+    """The cap is what makes the end-of-frame loop finite; a frame that reaches it is counted and warned of."""
+    sim = _hanging(LIMIT, pin="top-corners")
+    assert sim.warnings() == []
+    sim.solver.passes[0].max_rounds = 1  # one check: the loop stops while edges are still past the bound
+    sim.step(5)
+    (warning,) = sim.warnings()
+    assert "strain limiting stopped at its cap (1 checks, 4 sweeps apart) in" in warning
+    assert "past max_strain" in warning
