@@ -65,6 +65,10 @@ class StrainLimit(StepPass):
             t.particles = model.particles_per_world
             self.tethers = t
         self.violated = wp.zeros(1, dtype=int, device=d)
+        self.world_violated = wp.zeros(self.worlds, dtype=int, device=d)
+        self.all_worlds = wp.ones(self.worlds, dtype=int, device=d)
+        self.active = wp.ones(self.worlds, dtype=int, device=d)
+        """Worlds the end-of-frame loop's next round sweeps: those past a bound at its last check."""
         self.go = wp.zeros(1, dtype=int, device=d)
         self.rounds = wp.zeros(2, dtype=int, device=d)
         """Rounds of the last end-of-frame loop, and frames that ended at the cap so far."""
@@ -72,12 +76,14 @@ class StrainLimit(StepPass):
     def kernels(self):
         return [strain]
 
-    def sweep(self, control, state):
+    def sweep(self, control, state, active=None):
+        """One sweep of the worlds flagged in ``active`` (default: all)."""
+        active = self.all_worlds if active is None else active
         if self.tethers is not None:
             wp.launch(
                 strain.limit_tethers,
                 dim=self.tethers.particles * self.worlds,
-                inputs=[self.tethers, control.params.inv_mass],
+                inputs=[self.tethers, control.params.inv_mass, active],
                 outputs=[state.particle_q, state.particle_dq],
                 device=state.particle_q.device,
             )
@@ -85,7 +91,7 @@ class StrainLimit(StepPass):
             wp.launch(
                 strain.limit_strain_color,
                 dim=count * self.worlds,
-                inputs=[self.edges, start, count, control.params.inv_mass],
+                inputs=[self.edges, start, count, control.params.inv_mass, active],
                 outputs=[state.particle_q, state.particle_dq],
                 device=state.particle_q.device,
             )
@@ -96,7 +102,14 @@ class StrainLimit(StepPass):
             strain.find_violation,
             dim=self.edge_count * self.worlds,
             inputs=[self.edges, self.edge_count, state.particle_q, control.params.inv_mass],
-            outputs=[self.violated],
+            outputs=[self.world_violated],
+            device=d,
+        )
+        wp.launch(
+            strain.update_active,
+            dim=self.worlds,
+            inputs=[self.world_violated],
+            outputs=[self.active, self.violated],
             device=d,
         )
         counters = [self.violated, self.rounds, self.max_rounds]
@@ -104,7 +117,7 @@ class StrainLimit(StepPass):
 
     def _round(self, control, state):
         for _ in range(ROUND_SWEEPS):
-            self.sweep(control, state)
+            self.sweep(control, state, self.active)
         self._check(control, state)
 
     def apply(self, state_in, state_out, control, dt, alpha):

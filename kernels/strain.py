@@ -32,7 +32,8 @@ AIM = 0.95
 ACTIVE = wp.constant(0.97)
 """An edge past ``ACTIVE`` times its bound is corrected (to ``AIM`` times it, its velocity past it removed), and the
 end-of-frame loop runs until none is: edges near the bound stop stretching before they reach it, and an edge
-within ``ACTIVE`` is never touched (so extra sweeps leave a converged batch copy exactly as it is)."""
+within ``ACTIVE`` is never touched. The loop's rounds sweep only the batch copies past a bound at the last check
+(``update_active``): a tether can be past its bound while every edge is within (shear), and it would move."""
 # Successive over-relaxation of the corrections: a sweep of plain projections (1.0) moves a stretch along a chain
 # of edges like diffusion; over-relaxed, the end-of-frame loop of a 16^2 hanging sheet took 5-6 rounds instead of
 # 29-31 (1.5: 10-12).
@@ -45,11 +46,14 @@ def limit_strain_color(
     start: int,
     count: int,
     inv_mass: wp.array[float],
+    active: wp.array[int],
     q: wp.array[wp.vec3],
     dq: wp.array[wp.vec3],
 ):
     tid = wp.tid()
     world = tid // count
+    if active[world] == 0:
+        return
     e = start + tid - world * count
     base = world * edges.particles
     pa = base + edges.a[e]
@@ -97,6 +101,7 @@ class Tethers:
 def limit_tethers(
     tethers: Tethers,
     inv_mass: wp.array[float],
+    active: wp.array[int],
     q: wp.array[wp.vec3],
     dq: wp.array[wp.vec3],
 ):
@@ -107,7 +112,7 @@ def limit_tethers(
     world = tid // tethers.particles
     i = tid - world * tethers.particles
     p = tid
-    if inv_mass[p] <= 0.0:
+    if inv_mass[p] <= 0.0 or active[world] == 0:
         return
     x = q[p]
     v = dq[p]
@@ -136,7 +141,8 @@ def find_violation(
     inv_mass: wp.array[float],
     violated: wp.array[int],
 ):
-    """Sets ``violated[0]`` to 1 when an edge that can move is past its bound (integer atomics: deterministic)."""
+    """Sets ``violated[world]`` to 1 when an edge of the world that can move is past its bound (integer atomics:
+    deterministic)."""
     tid = wp.tid()
     world = tid // count
     e = tid - world * count
@@ -146,7 +152,19 @@ def find_violation(
     rest = edges.rest[e]
     if wp.length(q[pb] - q[pa]) - rest > rest * edges.limit[e] * ACTIVE:
         if inv_mass[pa] + inv_mass[pb] > 0.0:
-            wp.atomic_max(violated, 0, 1)
+            wp.atomic_max(violated, world, 1)
+
+
+@wp.kernel
+def update_active(violated: wp.array[int], active: wp.array[int], any_violated: wp.array[int]):
+    """The worlds the next round sweeps: those with an edge past its bound at this check. A world within its
+    bounds is left as it is for the rest of the loop, so its result never depends on how many rounds another
+    world needs (a tether past its bound with every edge within, a sheared sheet, would otherwise move)."""
+    w = wp.tid()
+    active[w] = violated[w]
+    if violated[w] != 0:
+        wp.atomic_max(any_violated, 0, 1)
+    violated[w] = 0
 
 
 @wp.kernel

@@ -81,6 +81,20 @@ def test_deterministic_and_batch_isolated():
     np.testing.assert_array_equal(again.positions(), alone.positions())
 
 
+@pytest.mark.parametrize(("pin", "integrator"), [("corners", "verlet"), ("top-corners", "implicit")])
+def test_batch_isolated_where_tethers_are_past_the_bound(pin, integrator):
+    """A copy whose edges are within their bound at the end of a frame while a tether is not (the sheet sheared
+    away from a pin) is left alone by the rounds another copy needs: its result is its result alone (the rounds'
+    tether passes used to move it, by up to 5e-5 m in 30 frames)."""
+    batch = _hanging(LIMIT, worlds=2, pin=pin, integrator=integrator)
+    alone = _hanging(LIMIT, pin=pin, integrator=integrator)
+    batch.set("simulation.gravity", (0.0, -19.6, 0.0), world=1)
+    for _ in range(30):
+        batch.step()
+        alone.step()
+        np.testing.assert_array_equal(batch.positions()[0], alone.positions())
+
+
 def test_mesh_edges_coloured_as_a_matching_and_limited():
     n = 8
     x = cw.builder.grid_vertices((n, n), (0.4, 0.4), (0.0, 1.0, 0.0), "xy")
