@@ -12,7 +12,7 @@ What is guaranteed: no vertex-triangle or edge-edge pair of one copy that shares
 ``pi / 2`` thicknesses in the rest shape (closer, only a fold tighter than the thickness brings them together),
 crosses during a substep (up to float32 rounding of the distances), because no member of a pair moves, relative
 to the copy's common motion, by more than ``GAMMA`` (< 1/2) of the pair's distance. The cost of the guarantee:
-near another layer a vertex moves at most ``GAMMA`` times the gap per substep (relative to the copy's mean
+near another layer a vertex moves at most ``GAMMA`` times the gap per substep (relative to the copy's common
 motion, so a cloth falling or sliding as a whole is not held back), so with long substeps (the implicit
 integrator at a few substeps a frame) fast folding is slowed down; with the explicit solver's substeps the bound
 is far above the motion. What is not guaranteed: the separation, which the response restores over a few
@@ -152,7 +152,8 @@ class SelfCollision(StepPass):
         c.lmax = wp.zeros(1, dtype=float, device=d)
         w = self.model.world_count
         c.rd = wp.zeros(w, dtype=float, device=d)
-        c.ref_acc = wp.zeros((w, 3), dtype=wp.int64, device=d)
+        c.ref_lo = wp.full((w, 3), self_collide.FAR, dtype=float, device=d)
+        c.ref_hi = wp.full((w, 3), -self_collide.FAR, dtype=float, device=d)
         c.ref = wp.zeros(w, dtype=wp.vec3, device=d)
         c.ref_det = wp.zeros(w, dtype=wp.vec3, device=d)
         return c
@@ -177,14 +178,13 @@ class SelfCollision(StepPass):
             launch.launch()
 
     def _reference_launches(self, state_in, state_out, control):
-        """The copies' common motion this substep (the mean of the solver's proposal), that the bounds are
-        relative to."""
+        """The copies' common motion this substep (per axis the part of the solver's proposal that every particle
+        shares), that the bounds are relative to."""
         d, c, w = self.device, self.contacts, self.model.world_count
         return [
-            wp.launch(self_collide.sum_displacement, dim=self.particle_count,
+            wp.launch(self_collide.bound_displacement, dim=self.particle_count,
                       inputs=[control.params, state_in.particle_q, state_out.particle_q, c], device=d, record_cmd=True),
-            wp.launch(self_collide.mean_displacement, dim=w, inputs=[self.model.particles_per_world, c], device=d,
-                      record_cmd=True),
+            wp.launch(self_collide.common_displacement, dim=w, inputs=[c], device=d, record_cmd=True),
         ]  # fmt: skip
 
     def _substep_launches(self, state_in, state_out, control, dt):

@@ -11,15 +11,19 @@ of every primitive within ``rd``. Each vertex keeps its nearest ``capacity`` VT 
 The guarantee (the conservative bound of VBD, Chen et al. 2024). A pair moves linearly within a substep; if
 every member of a pair at distance ``d`` moves by less than ``d / 2``, their distance stays positive, so the
 pair cannot cross; and the same holds for displacements relative to any motion ``m`` that all members share.
-Each substep, every vertex's displacement relative to its copy's mean displacement ``m`` (of the solver's
-proposal, summed in fixed point) is limited to ``gamma`` (< 1/2) times
+Each substep, every vertex's displacement relative to its copy's common displacement ``m`` is limited to
+``gamma`` (< 1/2) times
 
 - ``near``: the least substep-start distance of the listed pairs it belongs to, and
 - ``far`` (accumulated since the detection): the least detection-time distance of the pairs it belongs to
   that are *not* listed (``rd`` for all pairs never found, less where a list overflowed): its position stays
   within ``gamma * far`` of where it was at detection.
 
-A displacement over the bound is scaled back, and the part removed is removed from ``dq`` too. Proximity
+A displacement over the bound is scaled back, and the part removed is removed from ``dq`` too. ``m`` is, in each
+axis, the solver's proposed displacement of the copy nearest zero where every particle's has the same sign, else
+zero: so the clamped position lies in the box spanned by the substep's start and the proposal, per axis. Relative
+to the copy's mean the clamp dragged vertices that the solver kept still: pins, and vertices the floor held,
+through it. Proximity
 response pushes listed pairs closer than their thickness apart along the normal of the substep's start (split
 by the pair's barycentric weights and inverse masses), removes their approaching relative velocity and, up to
 ``friction`` times the push, their tangential slip. Corrections are summed in 32.32 fixed point with integer
@@ -91,10 +95,13 @@ class Contacts:
     """Longest edge at the last detection [m], shape (1,) (all copies: it only widens queries)."""
     rd: wp.array[float]
     """Detection range [m] of each copy, shape (world_count,): its thickest particle's times ``range_factor``."""
-    ref_acc: wp.array2d[wp.int64]
-    """Sum of each copy's proposed substep displacements, fixed point, shape (world_count, 3)."""
+    ref_lo: wp.array2d[float]
+    """Least proposed substep displacement [m] of each copy, per axis, shape (world_count, 3)."""
+    ref_hi: wp.array2d[float]
+    """Largest proposed substep displacement [m] of each copy, per axis, shape (world_count, 3)."""
     ref: wp.array[wp.vec3]
-    """Each copy's mean proposed displacement this substep [m]: the common motion the bounds are relative to."""
+    """Each copy's common proposed displacement this substep [m] (``common_displacement``): the motion the bounds
+    are relative to."""
     ref_det: wp.array[wp.vec3]
     """Each copy's common motion since the last detection [m]."""
 
@@ -530,19 +537,39 @@ def fixed_vec(acc: wp.array2d[wp.int64], i: int):
 
 
 @wp.kernel(grid_stride=False)
-def sum_displacement(params: Params, q_in: wp.array[wp.vec3], q: wp.array[wp.vec3], contacts: Contacts):
-    """Adds each particle's proposed substep displacement to its copy's sum (fixed point: order independent)."""
+def bound_displacement(params: Params, q_in: wp.array[wp.vec3], q: wp.array[wp.vec3], contacts: Contacts):
+    """Each copy's least and largest proposed substep displacement per axis (float min and max: exact, so order
+    independent)."""
     i = wp.tid()
-    add_fixed(contacts.ref_acc, i // params.particles_per_world, q[i] - q_in[i])
+    w = i // params.particles_per_world
+    u = q[i] - q_in[i]
+    for k in range(3):
+        wp.atomic_min(contacts.ref_lo, w, k, u[k])
+        wp.atomic_max(contacts.ref_hi, w, k, u[k])
+
+
+@wp.func
+def common_part(lo: float, hi: float):
+    """The value nearest zero of ``[lo, hi]`` where it has one sign, else zero."""
+    if lo > 0.0:
+        return lo
+    if hi < 0.0:
+        return hi
+    return 0.0
 
 
 @wp.kernel(grid_stride=False)
-def mean_displacement(particles_per_world: int, contacts: Contacts):
-    """Each copy's mean proposed displacement, the reference of its bounds this substep; the sum is reset."""
+def common_displacement(contacts: Contacts):
+    """Each copy's common proposed displacement, the reference of its bounds this substep: per axis, between zero
+    and every particle's own (zero for a copy with a pin); the bounds are reset."""
     w = wp.tid()
-    contacts.ref[w] = fixed_vec(contacts.ref_acc, w) * (1.0 / float(particles_per_world))
+    lo = contacts.ref_lo
+    hi = contacts.ref_hi
+    contacts.ref[w] = wp.vec3(common_part(lo[w, 0], hi[w, 0]), common_part(lo[w, 1], hi[w, 1]),
+                              common_part(lo[w, 2], hi[w, 2]))  # fmt: skip
     for k in range(3):
-        contacts.ref_acc[w, k] = wp.int64(0)
+        lo[w, k] = FAR
+        hi[w, k] = -FAR
 
 
 @wp.kernel(grid_stride=False)

@@ -61,38 +61,40 @@ def _crossings(x, cloths) -> int:
 
 @functools.cache
 def _run(name, on, integrator="verlet"):
-    """Crossing pairs and least layer separation at every output frame (frame 0, the initial state, to FRAMES)."""
+    """Crossing pairs and least layer separation at every output frame (frame 0, the initial state, to FRAMES), the
+    final positions, and the lowest height of a particle at an output frame [m]."""
     sim = cw.Simulator.from_scene(_scene(name, on, integrator), device="cpu")
     cloths = _triangles(sim.model)
     separation = proximity.Separation(np.concatenate(cloths), sim.model.initial_q, THICKNESS, cutoff=2 * THICKNESS)
-    counts, gaps = [], []
+    counts, gaps, lowest = [], [], np.inf
     for frame in range(FRAMES + 1):
         if frame:
             sim.step()
         x = sim.positions().astype(np.float64)
         counts.append(_crossings(x, cloths))
         gaps.append(separation(x) if on else np.nan)
-    return np.array(counts), np.array(gaps), sim.positions(copy=True)
+        lowest = min(lowest, x[:, 1].min())
+    return np.array(counts), np.array(gaps), sim.positions(copy=True), lowest
 
 
 @pytest.mark.parametrize("name", ["fold", "stack", "sphere"])
 def test_folding_scenes_cross_without_self_collision(name):
-    counts, _, _ = _run(name, False)
+    counts, *_ = _run(name, False)
     assert counts.max() > 0, "the scene does not fold through itself: it cannot show that self-collision works"
 
 
 @pytest.mark.parametrize("name", ["fold", "stack", "sphere"])
 def test_no_crossings_and_layers_apart_with_self_collision(name):
-    counts, gaps, _ = _run(name, True)
+    counts, gaps, *_ = _run(name, True)
     assert counts.max() == 0, f"crossing pairs at frames {np.flatnonzero(counts).tolist()}"
     assert gaps.min() >= THICKNESS - EXPLICIT_TOLERANCE, f"layers {gaps.min() * 1e3:.2f} mm apart"
 
 
 @pytest.mark.parametrize("name", ["fold", "sphere"])
 def test_implicit_integrator_no_crossings(name):
-    off, _, _ = _run(name, False, "implicit")
+    off, *_ = _run(name, False, "implicit")
     assert off.max() > 0
-    counts, gaps, _ = _run(name, True, "implicit")
+    counts, gaps, *_ = _run(name, True, "implicit")
     assert counts.max() == 0, f"crossing pairs at frames {np.flatnonzero(counts).tolist()}"
     assert gaps.min() >= THICKNESS - IMPLICIT_TOLERANCE, f"layers {gaps.min() * 1e3:.2f} mm apart"
 
@@ -208,3 +210,27 @@ def test_a_sheet_falling_alone_falls_as_without_it(integrator):
         return sim.positions()
 
     np.testing.assert_allclose(fall(True), fall(False), atol=1e-5)
+
+
+@pytest.mark.parametrize("integrator", ["verlet", "implicit"])
+def test_pins_stay_put_beside_a_cloth_falling_in_the_same_copy(integrator):
+    """The bounds are relative to a motion every particle of the copy shares: a pin shares none, so the pinned
+    curtain's top edge stays where it is while another cloth of its copy falls far from it (relative to the
+    copy's mean, the clamp dragged the pins 0.5 m (explicit) and 1.4 m (implicit) down in 40 frames)."""
+    hung = cw.Cloth(name="hung", resolution=(4, 4), size=(0.2, 0.2), center=(0.0, 1.0, 0.0), orientation="xy",
+                    pin="top-edge", mass=0.02)  # fmt: skip
+    drop = cw.Cloth(name="drop", resolution=(16, 16), size=(0.3, 0.3), center=(2.0, 3.0, 0.0), mass=0.05)
+    scene = cw.Scene(simulation=cw.Simulation(integrator=integrator, self_collision=True), cloths=[hung, drop])
+    sim = cw.Simulator.from_scene(scene, device="cpu")
+    pinned = sim.model.pinned
+    start = sim.positions(copy=True)[pinned]
+    sim.step(40)
+    assert np.array_equal(sim.positions()[pinned], start)
+
+
+def test_implicit_fold_stays_above_the_floor():
+    """The clamp never moves a vertex out of the box spanned by its substep's start and the solver's proposal, so
+    a vertex the floor holds is not dragged through it (relative to the copy's mean motion, the implicit fold
+    ended frames 3.5 cm below the floor)."""
+    *_, lowest = _run("fold", True, "implicit")
+    assert lowest >= 0.0, f"a particle {-lowest * 1e3:.1f} mm below the floor"
