@@ -441,9 +441,10 @@ class Simulator:
 
     def snapshot(self) -> Snapshot:
         """The current state, time, substep count and every live parameter (host copies)."""
+        # On the CPU device numpy() is a view of the state's memory, which later frames overwrite: copy.
         return Snapshot(
-            particle_q=self.state.particle_q.numpy(),
-            particle_dq=self.state.particle_dq.numpy(),
+            particle_q=self.state.particle_q.numpy().copy(),
+            particle_dq=self.state.particle_dq.numpy().copy(),
             frame=self.frame,
             time=self.time,
             substeps=self.substeps,

@@ -171,3 +171,25 @@ def test_a_frame_at_the_cap_is_reported():
     (warning,) = sim.warnings()
     assert "strain limiting stopped at its cap (1 checks, 4 sweeps apart) in" in warning
     assert "past max_strain" in warning
+
+
+@pytest.mark.parametrize("integrator", ["verlet", "implicit"])
+def test_snapshot_restores_bitwise_with_the_passes(integrator):
+    """A snapshot kept while the run goes on (strain limiting and self-collision: neither keeps state across
+    frames) continues bitwise in a fresh simulator. On the CPU device the snapshot's arrays were views of the
+    state's memory, so the run's later frames overwrote them."""
+
+    def make():
+        cloth = cw.Cloth(name="c", resolution=(10, 10), size=(0.4, 0.4), center=(0.0, 1.0, 0.0), orientation="xy",
+                         pin="top-corners", mass=0.1, max_strain=LIMIT, **SOFT)  # fmt: skip
+        scene = cw.Scene(simulation=cw.Simulation(integrator=integrator, self_collision=True), cloths=[cloth])
+        return cw.Simulator.from_scene(scene, device="cpu")
+
+    run = make()
+    run.step(6)
+    snap = run.snapshot()
+    run.step(6)
+    resumed = make()
+    resumed.restore(snap)
+    resumed.step(6)
+    np.testing.assert_array_equal(resumed.positions(), run.positions())
