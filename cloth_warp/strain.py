@@ -64,6 +64,11 @@ class StrainLimit(StepPass):
             t.limit = wp.array(tether_limit, dtype=float, device=d)
             t.particles = model.particles_per_world
             self.tethers = t
+        self.serial = not d.is_cuda
+        """On the CPU device (one thread) the sweeps and the loop are one launch each (``sweeps_serial``,
+        ``converge_serial``: the same bits): a launch there costs about as much as a sweep of a 32^2 cloth."""
+        self.serial_tethers = self.tethers if self.tethers is not None else _no_tethers(d)
+        self._launches: dict = {}
         self.violated = wp.zeros(1, dtype=int, device=d)
         self.world_violated = wp.zeros(self.worlds, dtype=int, device=d)
         self.all_worlds = wp.ones(self.worlds, dtype=int, device=d)
@@ -120,7 +125,31 @@ class StrainLimit(StepPass):
             self.sweep(control, state, self.active)
         self._check(control, state)
 
+    def _serial(self, kind, control, state):
+        """The recorded one-thread launch ``kind`` ("sweeps" or "converge") on ``state``."""
+        key = (kind, id(state), id(control))
+        launch = self._launches.get(key)
+        if launch is None:
+            head = [self.edges, self.edge_count, self.serial_tethers, self.worlds]
+            if kind == "sweeps":
+                kernel, args = strain.sweeps_serial, [*head, self.sweeps, control.params.inv_mass]
+            else:
+                kernel = strain.converge_serial
+                args = [*head, ROUND_SWEEPS, self.max_rounds, control.params.inv_mass, self.rounds]
+            launch = self._launches[key] = wp.launch(
+                kernel, dim=1, inputs=args, outputs=[state.particle_q, state.particle_dq], device=self.rounds.device,
+                record_cmd=True,
+            )  # fmt: skip
+        launch.launch()
+
     def apply(self, state_in, state_out, control, dt, alpha):
+        if self.serial:
+            if alpha < 1.0 and self.sweeps >= 0:
+                if self.sweeps > 0:
+                    self._serial("sweeps", control, state_out)
+            else:
+                self._serial("converge", control, state_out)
+            return
         if alpha < 1.0 and self.sweeps >= 0:
             for _ in range(self.sweeps):
                 self.sweep(control, state_out)
@@ -150,6 +179,17 @@ class StrainLimit(StepPass):
     def last_rounds(self) -> int:
         """Rounds (checks) the last frame's end-of-frame loop took."""
         return int(self.rounds.numpy()[0])
+
+
+def _no_tethers(device) -> Tethers:
+    """An empty :class:`Tethers` (``particles == 0``: the serial sweeps skip them)."""
+    t = Tethers()
+    t.offsets = wp.zeros(1, dtype=int, device=device)
+    t.pin = wp.zeros(1, dtype=int, device=device)
+    t.rest = wp.zeros(1, dtype=float, device=device)
+    t.limit = wp.zeros(1, dtype=float, device=device)
+    t.particles = 0
+    return t
 
 
 def max_strain(q: np.ndarray, model) -> float:

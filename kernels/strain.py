@@ -40,22 +40,11 @@ within ``ACTIVE`` is never touched. The loop's rounds sweep only the batch copie
 OMEGA = wp.constant(1.8)
 
 
-@wp.kernel
-def limit_strain_color(
-    edges: StrainEdges,
-    start: int,
-    count: int,
-    inv_mass: wp.array[float],
-    active: wp.array[int],
-    q: wp.array[wp.vec3],
-    dq: wp.array[wp.vec3],
+@wp.func
+def limit_edge(
+    edges: StrainEdges, e: int, base: int, inv_mass: wp.array[float], q: wp.array[wp.vec3], dq: wp.array[wp.vec3]
 ):
-    tid = wp.tid()
-    world = tid // count
-    if active[world] == 0:
-        return
-    e = start + tid - world * count
-    base = world * edges.particles
+    """Pulls edge ``e`` of the world whose first particle is ``base`` back within its bound (if past it)."""
     pa = base + edges.a[e]
     pb = base + edges.b[e]
     d = q[pb] - q[pa]
@@ -63,12 +52,12 @@ def limit_strain_color(
     rest = edges.rest[e]
     limit = edges.limit[e]
     if length <= 0.0 or length - rest <= rest * limit * ACTIVE:
-        return
+        return 0
     wa = inv_mass[pa]
     wb = inv_mass[pb]
     w = wa + wb
     if w <= 0.0:
-        return
+        return 0
     n = d / length
     target = rest * (1.0 + AIM * limit)
     # Over-relaxed, but never past the rest length: a large stretch over-corrected would become a compression.
@@ -83,6 +72,24 @@ def limit_strain_color(
     dq[pa] = dq[pa] + imp * wa
     q[pb] = q[pb] - corr * wb
     dq[pb] = dq[pb] - imp * wb
+    return 0
+
+
+@wp.kernel
+def limit_strain_color(
+    edges: StrainEdges,
+    start: int,
+    count: int,
+    inv_mass: wp.array[float],
+    active: wp.array[int],
+    q: wp.array[wp.vec3],
+    dq: wp.array[wp.vec3],
+):
+    tid = wp.tid()
+    world = tid // count
+    if active[world] == 0:
+        return
+    limit_edge(edges, start + tid - world * count, world * edges.particles, inv_mass, q, dq)
 
 
 @wp.struct
@@ -97,28 +104,20 @@ class Tethers:
     particles: int
 
 
-@wp.kernel
-def limit_tethers(
-    tethers: Tethers,
-    inv_mass: wp.array[float],
-    active: wp.array[int],
-    q: wp.array[wp.vec3],
-    dq: wp.array[wp.vec3],
+@wp.func
+def limit_tether(
+    tethers: Tethers, i: int, base: int, inv_mass: wp.array[float], q: wp.array[wp.vec3], dq: wp.array[wp.vec3]
 ):
-    """Pulls each free particle back within ``1 + AIM limit`` of its rest distance to each of its pins, and removes
-    its velocity away from the pin: a pin's whole hanging chain in one pass (pins never move, so the particles
-    are independent)."""
-    tid = wp.tid()
-    world = tid // tethers.particles
-    i = tid - world * tethers.particles
-    p = tid
-    if inv_mass[p] <= 0.0 or active[world] == 0:
-        return
+    """Pulls particle ``i`` of the world whose first particle is ``base`` back within ``1 + AIM limit`` of its rest
+    distance to each of its pins, and removes its velocity away from the pin."""
+    p = base + i
+    if inv_mass[p] <= 0.0:
+        return 0
     x = q[p]
     v = dq[p]
     moved = int(0)  # noqa: UP018 - a Warp variable the loop changes, not a constant
     for k in range(tethers.offsets[i], tethers.offsets[i + 1]):
-        anchor = q[world * tethers.particles + tethers.pin[k]]
+        anchor = q[base + tethers.pin[k]]
         d = x - anchor
         length = wp.length(d)
         rest = tethers.rest[k]
@@ -131,6 +130,111 @@ def limit_tethers(
     if moved != 0:
         q[p] = x
         dq[p] = v
+    return 0
+
+
+@wp.kernel
+def limit_tethers(
+    tethers: Tethers,
+    inv_mass: wp.array[float],
+    active: wp.array[int],
+    q: wp.array[wp.vec3],
+    dq: wp.array[wp.vec3],
+):
+    """Every particle's tethers: a pin's whole hanging chain in one pass (pins never move, so the particles are
+    independent)."""
+    tid = wp.tid()
+    world = tid // tethers.particles
+    if active[world] == 0:
+        return
+    limit_tether(tethers, tid - world * tethers.particles, world * tethers.particles, inv_mass, q, dq)
+
+
+@wp.func
+def edge_past(edges: StrainEdges, e: int, base: int, q: wp.array[wp.vec3], inv_mass: wp.array[float]):
+    """Whether edge ``e`` can move and is past ``ACTIVE`` times its bound."""
+    pa = base + edges.a[e]
+    pb = base + edges.b[e]
+    rest = edges.rest[e]
+    return wp.length(q[pb] - q[pa]) - rest > rest * edges.limit[e] * ACTIVE and inv_mass[pa] + inv_mass[pb] > 0.0
+
+
+@wp.func
+def sweep_world(
+    edges: StrainEdges,
+    edge_count: int,
+    tethers: Tethers,
+    base: int,
+    inv_mass: wp.array[float],
+    q: wp.array[wp.vec3],
+    dq: wp.array[wp.vec3],
+):
+    """One sweep of one world in one thread, in the parallel launches' order (tethers, then the edges colour by
+    colour: they are sorted by colour, and a colour's edges are independent), so with the same bits."""
+    for i in range(edges.particles if tethers.particles > 0 else 0):
+        limit_tether(tethers, i, base, inv_mass, q, dq)
+    for e in range(edge_count):
+        limit_edge(edges, e, base, inv_mass, q, dq)
+    return 0
+
+
+@wp.kernel
+def sweeps_serial(
+    edges: StrainEdges,
+    edge_count: int,
+    tethers: Tethers,
+    worlds: int,
+    sweeps: int,
+    inv_mass: wp.array[float],
+    q: wp.array[wp.vec3],
+    dq: wp.array[wp.vec3],
+):
+    """``sweeps`` sweeps of every world in one launch (Warp's CPU device runs one thread anyway)."""
+    for world in range(worlds):
+        for _ in range(sweeps):
+            sweep_world(edges, edge_count, tethers, world * edges.particles, inv_mass, q, dq)
+
+
+@wp.func
+def world_past(edges: StrainEdges, edge_count: int, base: int, q: wp.array[wp.vec3], inv_mass: wp.array[float]):
+    past = int(0)  # noqa: UP018 - a Warp variable the loop changes, not a constant
+    for e in range(edge_count):
+        if past == 0 and edge_past(edges, e, base, q, inv_mass):
+            past = 1
+    return past
+
+
+@wp.kernel
+def converge_serial(
+    edges: StrainEdges,
+    edge_count: int,
+    tethers: Tethers,
+    worlds: int,
+    round_sweeps: int,
+    max_rounds: int,
+    inv_mass: wp.array[float],
+    rounds: wp.array[int],
+    q: wp.array[wp.vec3],
+    dq: wp.array[wp.vec3],
+):
+    """The end-of-frame loop in one launch, world by world: what the parallel loop does to each world (it sweeps a
+    world only while that world is past a bound), so with the same bits and counts."""
+    most = int(0)  # noqa: UP018 - a Warp variable the loop changes, not a constant
+    capped = int(0)  # noqa: UP018 - a Warp variable the loop changes, not a constant
+    for world in range(worlds):
+        base = world * edges.particles
+        past = world_past(edges, edge_count, base, q, inv_mass)
+        r = int(1)  # noqa: UP018 - a Warp variable the loop changes, not a constant
+        while past != 0 and r < max_rounds:
+            for _ in range(round_sweeps):
+                sweep_world(edges, edge_count, tethers, base, inv_mass, q, dq)
+            past = world_past(edges, edge_count, base, q, inv_mass)
+            r += 1
+        most = wp.max(most, r)
+        if past != 0:
+            capped = 1
+    rounds[0] = most
+    rounds[1] = rounds[1] + capped
 
 
 @wp.kernel
@@ -145,14 +249,8 @@ def find_violation(
     deterministic)."""
     tid = wp.tid()
     world = tid // count
-    e = tid - world * count
-    base = world * edges.particles
-    pa = base + edges.a[e]
-    pb = base + edges.b[e]
-    rest = edges.rest[e]
-    if wp.length(q[pb] - q[pa]) - rest > rest * edges.limit[e] * ACTIVE:
-        if inv_mass[pa] + inv_mass[pb] > 0.0:
-            wp.atomic_max(violated, world, 1)
+    if edge_past(edges, tid - world * count, world * edges.particles, q, inv_mass):
+        wp.atomic_max(violated, world, 1)
 
 
 @wp.kernel

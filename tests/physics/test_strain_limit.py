@@ -193,3 +193,23 @@ def test_snapshot_restores_bitwise_with_the_passes(integrator):
     resumed.restore(snap)
     resumed.step(6)
     np.testing.assert_array_equal(resumed.positions(), run.positions())
+
+
+@pytest.mark.parametrize("integrator", ["verlet", "implicit"])
+def test_one_thread_sweeps_equal_the_parallel_launches(integrator):
+    """On the CPU device the sweeps and the end-of-frame loop are one launch each; the launches of the parallel
+    form (what CUDA runs, capture_while included) give the same bits, copy by copy, rounds and caps too."""
+    runs = []
+    for serial in (True, False):
+        sim = _hanging(LIMIT, pin="top-corners", integrator=integrator, worlds=2)
+        sim.set("simulation.gravity", (0.0, -19.6, 0.0), world=1)
+        limiter = sim.solver.passes[0]
+        limiter.serial = serial
+        rounds = []
+        for _ in range(12):
+            sim.step()
+            rounds.append(limiter.last_rounds)
+        runs.append((sim.positions(), sim.velocities(), rounds, limiter.capped_frames))
+    np.testing.assert_array_equal(runs[0][0], runs[1][0])
+    np.testing.assert_array_equal(runs[0][1], runs[1][1])
+    assert runs[0][2] == runs[1][2] and max(runs[0][2]) > 1 and runs[0][3] == runs[1][3]
