@@ -213,3 +213,24 @@ def test_one_thread_sweeps_equal_the_parallel_launches(integrator):
     np.testing.assert_array_equal(runs[0][0], runs[1][0])
     np.testing.assert_array_equal(runs[0][1], runs[1][1])
     assert runs[0][2] == runs[1][2] and max(runs[0][2]) > 1 and runs[0][3] == runs[1][3]
+
+
+def test_cuda_graph_holds_the_bound_deterministically(has_cuda):
+    """On CUDA a frame is one captured graph, the end-of-frame loop a conditional node in it (wp.capture_while):
+    the bound holds at every frame and two runs give the same bits."""
+    if not has_cuda:
+        pytest.skip("no CUDA device")
+    runs = []
+    for _ in range(2):
+        cloth = cw.Cloth(name="c", resolution=(12, 12), size=(0.4, 0.4), center=(0.0, 1.0, 0.0), orientation="xy",
+                         pin="top-corners", mass=0.1, max_strain=LIMIT, **SOFT)  # fmt: skip
+        sim = cw.Simulator.from_scene(cw.Scene(cloths=[cloth]), device="cuda:0", worlds=2)
+        assert sim.use_graph
+        q0 = sim.positions().astype(np.float64)[0]
+        for _ in range(30):
+            sim.step()
+            for q in sim.positions():
+                assert _strain(q, q0, _grid_edges(12)).max() <= LIMIT + TOL
+        assert sim.solver.passes[0].capped_frames == 0
+        runs.append(sim.positions(copy=True))
+    np.testing.assert_array_equal(runs[0], runs[1])
