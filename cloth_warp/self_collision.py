@@ -40,7 +40,11 @@ DETECT_PERIOD = 1.0e-3
 """Time [s] between two detections (at least one substep, at most ``MAX_INTERVAL``; every frame starts with one)."""
 SPEED = 3.0
 """Speed [m/s] at which a vertex with nothing near may move without the detection margin holding it back: the
-range is at least ``SPEED`` times the time between detections over ``GAMMA``."""
+range is at least ``SPEED`` times the time between detections over ``GAMMA``; a copy whose particles move faster
+gets a range of ``MOTION_MARGIN`` times its fastest one's reach (a cloth swinging from its pins at 4 m/s was held
+to 3)."""
+MOTION_MARGIN = 2.0
+"""Headroom of the range over the fastest particle's motion until the next detection."""
 MAX_INTERVAL = 32
 """Most substeps between two detections."""
 ITERATION_PERIOD = 1.0e-3
@@ -173,7 +177,7 @@ class SelfCollision(StepPass):
         k = max(0, round(alpha * substeps) - 1)
         rd_floor, interval = self.schedule(dt)
         if k % interval == 0:
-            self.detect(state_in, control, rd_floor)
+            self.detect(state_in, control, rd_floor, MOTION_MARGIN * interval / GAMMA)
         for launch in self._substep_launches(state_in, state_out, control, dt):
             launch.launch()
 
@@ -230,9 +234,9 @@ class SelfCollision(StepPass):
             self._launches[key] = launches
         return launches
 
-    def detect(self, state, control, rd_floor: float):
-        """Lists the pairs of ``state`` within each copy's range, at least ``rd_floor`` [m] (capturable: launches and
-        a grid build only)."""
+    def detect(self, state, control, rd_floor: float, motion_factor: float = 0.0):
+        """Lists the pairs of ``state`` within each copy's range, at least ``rd_floor`` [m] and ``motion_factor``
+        times the copy's largest displacement over the last substep (capturable: launches and a grid build only)."""
         d, c, q = self.device, self.contacts, state.particle_q
         c.lmax.zero_()
         c.rd.zero_()
@@ -249,6 +253,14 @@ class SelfCollision(StepPass):
         wp.launch(
             self_collide.measure_thickness, dim=n, inputs=[control.params, RANGE_THICKNESSES], outputs=[c.rd], device=d
         )
+        if motion_factor > 0.0:
+            wp.launch(
+                self_collide.measure_motion,
+                dim=n,
+                inputs=[control.params, state.particle_dq, motion_factor],
+                outputs=[c.rd],
+                device=d,
+            )
         wp.launch(self_collide.begin_detection, dim=n, inputs=[control.params, q, rd_floor], outputs=[c], device=d)
         # Cells of about the query radius at rest: stretched edges make queries visit more cells, never miss one.
         reach = max(self.cell, rd_floor) + self.rest_edge

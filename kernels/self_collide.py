@@ -215,6 +215,24 @@ def measure_thickness(
     wp.atomic_max(rd, tid // params.particles_per_world, range_factor * params.radius[tid])
 
 
+@wp.kernel(grid_stride=False)
+def measure_motion(
+    # Control:
+    params: Params,
+    # State in:
+    dq: wp.array[wp.vec3],
+    # Scalars:
+    factor: float,
+    # Out:
+    rd: wp.array[float],
+):
+    """Widens each copy's range to ``factor`` times its fastest particle's last displacement (``factor``: the
+    substeps to the next detection, over the bound's ``gamma``, with a margin), so that the bound since detection
+    never holds back a particle moving as fast as it moves now. Float ``atomic_max``: order independent."""
+    tid = wp.tid()
+    wp.atomic_max(rd, tid // params.particles_per_world, factor * wp.length(dq[tid]))
+
+
 @wp.func
 def detection_range(contacts: Contacts, world: int, rd_floor: float):
     return wp.max(contacts.rd[world], rd_floor)

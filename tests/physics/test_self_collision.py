@@ -234,3 +234,20 @@ def test_implicit_fold_stays_above_the_floor():
     ended frames 3.5 cm below the floor)."""
     *_, lowest = _run("fold", True, "implicit")
     assert lowest >= 0.0, f"a particle {-lowest * 1e3:.1f} mm below the floor"
+
+
+def test_a_cloth_swinging_from_its_pins_swings_as_without_it():
+    """Nothing near: a sheet swinging down from two pinned corners (its free edge past 3 m/s) moves as without
+    self-collision; the detection range follows the fastest particle (a fixed 3 m/s range held the swing back)."""
+
+    def swing(on):
+        cloth = cw.Cloth(name="c", resolution=(12, 12), size=(1.0, 1.0), center=(0.0, 1.5, 0.0), orientation="xz",
+                         mass=0.2, thickness=0.005, pin="top-corners")  # fmt: skip
+        scene = cw.Scene(simulation=cw.Simulation(self_collision=on), cloths=[cloth])
+        sim = cw.Simulator.from_scene(scene, device="cpu")
+        sim.step(30)
+        return sim.positions(), float(np.linalg.norm(sim.velocities(), axis=1).max())
+
+    (with_it, _), (without, speed) = swing(True), swing(False)
+    assert speed > 3.5
+    np.testing.assert_allclose(with_it, without, atol=1e-4)
