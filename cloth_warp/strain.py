@@ -64,6 +64,7 @@ class StrainLimit(StepPass):
             t.limit = wp.array(tether_limit, dtype=float, device=d)
             t.particles = model.particles_per_world
             self.tethers = t
+        self.has_colliders = model.spheres_per_world + model.planes_per_world > 0
         self.serial = not d.is_cuda
         """On the CPU device (one thread) the sweeps and the loop are one launch each (``sweeps_serial``,
         ``converge_serial``: the same bits): a launch there costs about as much as a sweep of a 32^2 cloth."""
@@ -81,8 +82,9 @@ class StrainLimit(StepPass):
     def kernels(self):
         return [strain]
 
-    def sweep(self, control, state, active=None):
-        """One sweep of the worlds flagged in ``active`` (default: all)."""
+    def sweep(self, control, state, active=None, alpha: float = 1.0):
+        """One sweep of the worlds flagged in ``active`` (default: all), ending out of the colliders (where they
+        are at ``alpha`` of the frame)."""
         active = self.all_worlds if active is None else active
         if self.tethers is not None:
             wp.launch(
@@ -98,6 +100,15 @@ class StrainLimit(StepPass):
                 dim=count * self.worlds,
                 inputs=[self.edges, start, count, control.params.inv_mass, active],
                 outputs=[state.particle_q, state.particle_dq],
+                device=state.particle_q.device,
+            )
+        if self.has_colliders:
+            p = control.params
+            wp.launch(
+                strain.project_colliders,
+                dim=self.edges.particles * self.worlds,
+                inputs=[control.colliders, self.edges.particles, p.inv_mass, p.radius, alpha, active],
+                outputs=[state.particle_q],
                 device=state.particle_q.device,
             )
 
@@ -125,34 +136,38 @@ class StrainLimit(StepPass):
             self.sweep(control, state, self.active)
         self._check(control, state)
 
-    def _serial(self, kind, control, state):
+    def _serial(self, kind, control, state, alpha):
         """The recorded one-thread launch ``kind`` ("sweeps" or "converge") on ``state``."""
         key = (kind, id(state), id(control))
         launch = self._launches.get(key)
         if launch is None:
             head = [self.edges, self.edge_count, self.serial_tethers, self.worlds]
+            p = control.params
             if kind == "sweeps":
-                kernel, args = strain.sweeps_serial, [*head, self.sweeps, control.params.inv_mass]
+                kernel = strain.sweeps_serial
+                args = [*head, self.sweeps, control.colliders, p.inv_mass, p.radius, alpha]
             else:
                 kernel = strain.converge_serial
-                args = [*head, ROUND_SWEEPS, self.max_rounds, control.params.inv_mass, self.rounds]
+                args = [*head, ROUND_SWEEPS, self.max_rounds, control.colliders, p.inv_mass, p.radius, alpha]
+                args.append(self.rounds)
             launch = self._launches[key] = wp.launch(
                 kernel, dim=1, inputs=args, outputs=[state.particle_q, state.particle_dq], device=self.rounds.device,
                 record_cmd=True,
             )  # fmt: skip
+        launch.set_param_by_name("alpha", float(alpha))
         launch.launch()
 
     def apply(self, state_in, state_out, control, dt, alpha):
         if self.serial:
             if alpha < 1.0 and self.sweeps >= 0:
                 if self.sweeps > 0:
-                    self._serial("sweeps", control, state_out)
+                    self._serial("sweeps", control, state_out, alpha)
             else:
-                self._serial("converge", control, state_out)
+                self._serial("converge", control, state_out, alpha)
             return
         if alpha < 1.0 and self.sweeps >= 0:
             for _ in range(self.sweeps):
-                self.sweep(control, state_out)
+                self.sweep(control, state_out, alpha=alpha)
             return
         # The frame's last substep: sweep until every edge is within its bound (checked first: a frame that is
         # already within costs one check).

@@ -9,6 +9,8 @@ becoming a velocity.
 
 import warp as wp
 
+from .collide import Colliders, project_out
+
 wp.set_module_options({"enable_backward": False})
 
 
@@ -160,21 +162,55 @@ def edge_past(edges: StrainEdges, e: int, base: int, q: wp.array[wp.vec3], inv_m
 
 
 @wp.func
+def project_particle(colliders: Colliders, p: int, world: int, inv_mass: wp.array[float], radius: wp.array[float],
+                     alpha: float, q: wp.array[wp.vec3]):  # fmt: skip
+    """Particle ``p`` moved out of the colliders (a position correction like the sweeps': the velocity into the
+    collider is left to the next substep's contact response), so that no correction ends inside one."""
+    if inv_mass[p] > 0.0:
+        q[p] = project_out(colliders, q[p], radius[p], world, alpha)
+    return 0
+
+
+@wp.kernel
+def project_colliders(
+    colliders: Colliders,
+    particles: int,
+    inv_mass: wp.array[float],
+    radius: wp.array[float],
+    alpha: float,
+    active: wp.array[int],
+    q: wp.array[wp.vec3],
+):
+    tid = wp.tid()
+    world = tid // particles
+    if active[world] != 0:
+        project_particle(colliders, tid, world, inv_mass, radius, alpha, q)
+
+
+@wp.func
 def sweep_world(
     edges: StrainEdges,
     edge_count: int,
     tethers: Tethers,
-    base: int,
+    colliders: Colliders,
+    world: int,
     inv_mass: wp.array[float],
+    radius: wp.array[float],
+    alpha: float,
     q: wp.array[wp.vec3],
     dq: wp.array[wp.vec3],
 ):
-    """One sweep of one world in one thread, in the parallel launches' order (tethers, then the edges colour by
-    colour: they are sorted by colour, and a colour's edges are independent), so with the same bits."""
+    """One sweep of one world in one thread, in the parallel launches' order (tethers, the edges colour by colour:
+    they are sorted by colour, and a colour's edges are independent; then out of the colliders), so with the same
+    bits."""
+    base = world * edges.particles
     for i in range(edges.particles if tethers.particles > 0 else 0):
         limit_tether(tethers, i, base, inv_mass, q, dq)
     for e in range(edge_count):
         limit_edge(edges, e, base, inv_mass, q, dq)
+    if colliders.spheres_per_world + colliders.planes_per_world > 0:
+        for i in range(edges.particles):
+            project_particle(colliders, base + i, world, inv_mass, radius, alpha, q)
     return 0
 
 
@@ -185,14 +221,17 @@ def sweeps_serial(
     tethers: Tethers,
     worlds: int,
     sweeps: int,
+    colliders: Colliders,
     inv_mass: wp.array[float],
+    radius: wp.array[float],
+    alpha: float,
     q: wp.array[wp.vec3],
     dq: wp.array[wp.vec3],
 ):
     """``sweeps`` sweeps of every world in one launch (Warp's CPU device runs one thread anyway)."""
     for world in range(worlds):
         for _ in range(sweeps):
-            sweep_world(edges, edge_count, tethers, world * edges.particles, inv_mass, q, dq)
+            sweep_world(edges, edge_count, tethers, colliders, world, inv_mass, radius, alpha, q, dq)
 
 
 @wp.func
@@ -212,7 +251,10 @@ def converge_serial(
     worlds: int,
     round_sweeps: int,
     max_rounds: int,
+    colliders: Colliders,
     inv_mass: wp.array[float],
+    radius: wp.array[float],
+    alpha: float,
     rounds: wp.array[int],
     q: wp.array[wp.vec3],
     dq: wp.array[wp.vec3],
@@ -227,7 +269,7 @@ def converge_serial(
         r = int(1)  # noqa: UP018 - a Warp variable the loop changes, not a constant
         while past != 0 and r < max_rounds:
             for _ in range(round_sweeps):
-                sweep_world(edges, edge_count, tethers, base, inv_mass, q, dq)
+                sweep_world(edges, edge_count, tethers, colliders, world, inv_mass, radius, alpha, q, dq)
             past = world_past(edges, edge_count, base, q, inv_mass)
             r += 1
         most = wp.max(most, r)

@@ -234,3 +234,43 @@ def test_cuda_graph_holds_the_bound_deterministically(has_cuda):
         assert sim.solver.passes[0].capped_frames == 0
         runs.append(sim.positions(copy=True))
     np.testing.assert_array_equal(runs[0], runs[1])
+
+
+def _draped(integrator, n=16):
+    """A soft sheet pinned at two corners, falling onto a sphere and the floor (the demo's layout)."""
+    cloth = cw.Cloth(name="c", resolution=(n, n), size=(1.0, 1.0), center=(0.0, 1.1, 0.0), orientation="xz",
+                     pin="top-corners", mass=0.2, thickness=0.01, max_strain=LIMIT, **SOFT)  # fmt: skip
+    scene = cw.Scene(
+        simulation=cw.Simulation(integrator=integrator),
+        cloths=[cloth],
+        spheres=[cw.Sphere(center=(0.0, 0.45, 0.1), radius=0.3, friction=0.4)],
+        planes=[cw.Plane(point=(0.0, 0.0, 0.0), normal=(0.0, 1.0, 0.0), friction=0.6)],
+    )
+    return cw.Simulator.from_scene(scene, device="cpu")
+
+
+@pytest.mark.parametrize("integrator", ["verlet", "implicit"])
+def test_no_correction_ends_inside_a_collider(integrator):
+    """Each sweep ends by moving particles out of the colliders: at the end of every frame a draped, limited sheet
+    is outside the sphere's and the floor's collision distance and within its bound (without that last step the
+    sweeps left particles up to 3.8 mm inside the 10 mm shell)."""
+    sim = _draped(integrator)
+    q0 = sim.positions().astype(np.float64)
+    edges = _grid_edges(16)
+    for _ in range(60):
+        sim.step()
+        q = sim.positions().astype(np.float64)
+        sphere = np.linalg.norm(q - np.array([0.0, 0.45, 0.1]), axis=1) - 0.3
+        assert sphere.min() >= 0.01 - 1e-6 and q[:, 1].min() >= 0.01 - 1e-6
+        assert _strain(q, q0, edges).max() <= LIMIT + TOL
+    assert sim.solver.passes[0].capped_frames == 0
+
+
+def test_one_thread_sweeps_equal_the_parallel_launches_with_colliders():
+    runs = []
+    for serial in (True, False):
+        sim = _draped("verlet")
+        sim.solver.passes[0].serial = serial
+        sim.step(25)
+        runs.append(sim.positions())
+    np.testing.assert_array_equal(runs[0], runs[1])
