@@ -209,21 +209,14 @@ def structural_edges(x, tris, resolution) -> tuple[np.ndarray, np.ndarray]:
     """The edges strain limiting holds, shape (e, 2), and a colour for each, shape (e,): no two edges of a colour
     share a particle. A grid's are its neighbour springs in four colours (rows and columns, by parity); a mesh's
     its triangle edges, coloured greedily."""
-    if resolution is not None:
-        n0, n1 = resolution
-        idx = np.arange(n0 * n1).reshape(n1, n0)
-        i = np.broadcast_to(np.arange(n0 - 1), (n1, n0 - 1))
-        j = np.broadcast_to(np.arange(n1 - 1)[:, None], (n1 - 1, n0))
-        pairs = np.concatenate(
-            [
-                np.stack([idx[:, :-1].ravel(), idx[:, 1:].ravel()], 1),
-                np.stack([idx[:-1, :].ravel(), idx[1:, :].ravel()], 1),
-            ]
-        )
-        colour = np.concatenate([i.ravel() % 2, 2 + j.ravel() % 2])
-        return pairs.astype(np.int64), colour.astype(np.int32)
-    pairs, kinds = mesh_springs(tris)
+    pairs, kinds = grid_springs(resolution, bend=False) if resolution is not None else mesh_springs(tris)
     pairs = pairs[kinds == STRETCH].astype(np.int64)
+    if resolution is not None:
+        # Particle (i, j) is j * n0 + i; a row edge joins (i, j) to (i + 1, j), a column edge (i, j) to (i, j + 1).
+        n0 = resolution[0]
+        first = pairs[:, 0]
+        colour = np.where(pairs[:, 1] - first == 1, first % n0 % 2, 2 + first // n0 % 2)
+        return pairs, colour.astype(np.int32)
     used = [set() for _ in range(len(x))]
     colour = np.zeros(len(pairs), np.int32)
     for k, (a, b) in enumerate(pairs):

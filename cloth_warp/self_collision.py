@@ -251,16 +251,12 @@ class SelfCollision(StepPass):
             )
         n = self.particle_count
         wp.launch(
-            self_collide.measure_thickness, dim=n, inputs=[control.params, RANGE_THICKNESSES], outputs=[c.rd], device=d
+            self_collide.measure_range,
+            dim=n,
+            inputs=[control.params, state.particle_dq, RANGE_THICKNESSES, motion_factor],
+            outputs=[c.rd],
+            device=d,
         )
-        if motion_factor > 0.0:
-            wp.launch(
-                self_collide.measure_motion,
-                dim=n,
-                inputs=[control.params, state.particle_dq, motion_factor],
-                outputs=[c.rd],
-                device=d,
-            )
         wp.launch(self_collide.begin_detection, dim=n, inputs=[control.params, q, rd_floor], outputs=[c], device=d)
         # Cells of about the query radius at rest: stretched edges make queries visit more cells, never miss one.
         reach = max(self.cell, rd_floor) + self.rest_edge

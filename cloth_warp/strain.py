@@ -54,21 +54,12 @@ class StrainLimit(StepPass):
         self.edge_count = len(pairs)
         bounds = np.concatenate([[0], np.cumsum(np.bincount(colour))])
         self.colors = [(int(a), int(b - a)) for a, b in zip(bounds[:-1], bounds[1:], strict=True) if b > a]
-        self.tethers = None
-        if model.tethers is not None:
-            offsets, pin, length, tether_limit = model.tethers
-            t = Tethers()
-            t.offsets = wp.array(offsets, dtype=int, device=d)
-            t.pin = wp.array(pin, dtype=int, device=d)
-            t.rest = wp.array(length, dtype=float, device=d)
-            t.limit = wp.array(tether_limit, dtype=float, device=d)
-            t.particles = model.particles_per_world
-            self.tethers = t
+        self.tethers = _tethers(model, d)
+        """The long-range tethers (``particles == 0``: none)."""
         self.has_colliders = model.spheres_per_world + model.planes_per_world > 0
         self.serial = not d.is_cuda
         """On the CPU device (one thread) the sweeps and the loop are one launch each (``sweeps_serial``,
         ``converge_serial``: the same bits): a launch there costs about as much as a sweep of a 32^2 cloth."""
-        self.serial_tethers = self.tethers if self.tethers is not None else _no_tethers(d)
         self._launches: dict = {}
         self.violated = wp.zeros(1, dtype=int, device=d)
         self.world_violated = wp.zeros(self.worlds, dtype=int, device=d)
@@ -86,7 +77,7 @@ class StrainLimit(StepPass):
         """One sweep of the worlds flagged in ``active`` (default: all), ending out of the colliders (where they
         are at ``alpha`` of the frame)."""
         active = self.all_worlds if active is None else active
-        if self.tethers is not None:
+        if self.tethers.particles > 0:
             wp.launch(
                 strain.limit_tethers,
                 dim=self.tethers.particles * self.worlds,
@@ -141,7 +132,7 @@ class StrainLimit(StepPass):
         key = (kind, id(state), id(control))
         launch = self._launches.get(key)
         if launch is None:
-            head = [self.edges, self.edge_count, self.serial_tethers, self.worlds]
+            head = [self.edges, self.edge_count, self.tethers, self.worlds]
             p = control.params
             if kind == "sweeps":
                 kernel = strain.sweeps_serial
@@ -158,14 +149,12 @@ class StrainLimit(StepPass):
         launch.launch()
 
     def apply(self, state_in, state_out, control, dt, alpha):
+        converge = alpha >= 1.0 or self.sweeps < 0
         if self.serial:
-            if alpha < 1.0 and self.sweeps >= 0:
-                if self.sweeps > 0:
-                    self._serial("sweeps", control, state_out, alpha)
-            else:
-                self._serial("converge", control, state_out, alpha)
+            if converge or self.sweeps > 0:
+                self._serial("converge" if converge else "sweeps", control, state_out, alpha)
             return
-        if alpha < 1.0 and self.sweeps >= 0:
+        if not converge:
             for _ in range(self.sweeps):
                 self.sweep(control, state_out, alpha=alpha)
             return
@@ -196,14 +185,19 @@ class StrainLimit(StepPass):
         return int(self.rounds.numpy()[0])
 
 
-def _no_tethers(device) -> Tethers:
-    """An empty :class:`Tethers` (``particles == 0``: the serial sweeps skip them)."""
+def _tethers(model, device) -> Tethers:
+    """The model's tethers on ``device``; without any, one-element placeholders and ``particles == 0`` (the sweeps
+    skip them)."""
     t = Tethers()
-    t.offsets = wp.zeros(1, dtype=int, device=device)
-    t.pin = wp.zeros(1, dtype=int, device=device)
-    t.rest = wp.zeros(1, dtype=float, device=device)
-    t.limit = wp.zeros(1, dtype=float, device=device)
-    t.particles = 0
+    if model.tethers is None:
+        offsets, pin, length, limit = np.zeros(1, np.int32), np.zeros(1, np.int32), np.zeros(1), np.zeros(1)
+    else:
+        offsets, pin, length, limit = model.tethers
+    t.offsets = wp.array(offsets, dtype=int, device=device)
+    t.pin = wp.array(pin, dtype=int, device=device)
+    t.rest = wp.array(length, dtype=float, device=device)
+    t.limit = wp.array(limit, dtype=float, device=device)
+    t.particles = 0 if model.tethers is None else model.particles_per_world
     return t
 
 

@@ -203,34 +203,24 @@ def measure_edges(
 
 
 @wp.kernel(grid_stride=False)
-def measure_thickness(
-    # Control:
-    params: Params,
-    # Scalars:
-    range_factor: float,
-    # Out:
-    rd: wp.array[float],
-):
-    tid = wp.tid()
-    wp.atomic_max(rd, tid // params.particles_per_world, range_factor * params.radius[tid])
-
-
-@wp.kernel(grid_stride=False)
-def measure_motion(
+def measure_range(
     # Control:
     params: Params,
     # State in:
     dq: wp.array[wp.vec3],
     # Scalars:
-    factor: float,
+    range_factor: float,
+    motion_factor: float,
     # Out:
     rd: wp.array[float],
 ):
-    """Widens each copy's range to ``factor`` times its fastest particle's last displacement (``factor``: the
-    substeps to the next detection, over the bound's ``gamma``, with a margin), so that the bound since detection
-    never holds back a particle moving as fast as it moves now. Float ``atomic_max``: order independent."""
+    """Each copy's range: ``range_factor`` times its thickest particle's thickness, widened to ``motion_factor``
+    times its fastest particle's last displacement (the substeps to the next detection, over the bound's
+    ``gamma``, with a margin), so that the bound since detection never holds back a particle moving as fast as it
+    moves now. Float ``atomic_max``: order independent."""
     tid = wp.tid()
-    wp.atomic_max(rd, tid // params.particles_per_world, factor * wp.length(dq[tid]))
+    reach = wp.max(range_factor * params.radius[tid], motion_factor * wp.length(dq[tid]))
+    wp.atomic_max(rd, tid // params.particles_per_world, reach)
 
 
 @wp.func
