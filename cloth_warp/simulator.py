@@ -54,15 +54,6 @@ def resolve_device(name: str | None = "auto", *, verbose: bool = False):
     raise SceneError("device", f'unknown device {name!r}; use "auto", "cpu", "cuda" or "cuda:N"')
 
 
-def _add_self_collision(solver, model, control, on: bool):
-    """Self- and cloth-cloth collision (``self_collision``): a pass after every substep, the last one (it is
-    what keeps layers from crossing, so nothing may move them after it)."""
-    if on:
-        from .self_collision import SelfCollision
-
-        solver.add_pass(SelfCollision(model, control))
-
-
 @dataclass
 class Snapshot:
     """Everything a run needs to continue exactly where it was (see :meth:`Simulator.snapshot`)."""
@@ -77,12 +68,18 @@ class Snapshot:
     control: ControlSnapshot
 
 
-def _add_passes(solver, model):
-    """The corrections after every substep that the model asks for: strain limiting (cloths with ``max_strain``)."""
+def _add_passes(solver, model, control, self_collision: bool):
+    """The corrections after every substep that the model and the options ask for, in order: strain limiting
+    (cloths with ``max_strain``), then self- and cloth-cloth collision (``self_collision``), last because it is
+    what keeps layers from crossing, so nothing may move them after it."""
     if model.strain_edges is not None:
         from .strain import SWEEPS_PER_SUBSTEP, StrainLimit
 
         solver.add_pass(StrainLimit(model, sweeps=SWEEPS_PER_SUBSTEP.get(solver.name, 1)))
+    if self_collision:
+        from .self_collision import SelfCollision
+
+        solver.add_pass(SelfCollision(model, control))
 
 
 class Simulator:
@@ -142,8 +139,7 @@ class Simulator:
         self.solver = make_solver(
             method, model, self.control, integrator=integrator, deterministic=deterministic, **options
         )
-        _add_passes(self.solver, model)
-        _add_self_collision(self.solver, model, self.control, self_collision)
+        _add_passes(self.solver, model, self.control, self_collision)
         self.states = [model.state(), model.state()]
         self.cur = 0
         self.frame = 0
