@@ -35,7 +35,7 @@ GAMMA = 0.4
 RANGE_THICKNESSES = 1.5
 """Detection range in thicknesses (each copy's thickest particle's): pairs closer are listed and bound each
 substep. Below the rest-shape exclusion (``pi / 2``), so a flat sheet's own neighbours are never listed: at 3, a
-32^2-64^2 sheet's lists filled with them and the response cost 18x the substep on the CPU (0.5x at 1.5)."""
+32^2-64^2 sheet's lists filled with them, all checked every substep (benchmarks/README.md has the costs)."""
 DETECT_PERIOD = 1.0e-3
 """Time [s] between two detections (at least one substep, at most ``MAX_INTERVAL``; every frame starts with one)."""
 SPEED = 3.0
