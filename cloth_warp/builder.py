@@ -21,7 +21,7 @@ from .material import MEMBRANE, NONE, SHEAR_MODULUS, TENSION, lumped_masses, mes
 from .model import BEND, SHEAR, STRETCH, ClothInfo, GridLayout, HandleInfo, MeshColliderInfo, Model
 from .motion import Keyframes
 from .scene import Cloth, MeshCollider, Plane, Scene, Sphere, check_mesh_arrays
-from .usd.reading import read_usd_mesh, read_usd_mesh_samples
+from .usd.reading import read_usd_cloth_mesh, read_usd_mesh_samples
 
 # ----------------------------------------------------------------------------------------------------
 # Grids.
@@ -133,17 +133,20 @@ def mesh_masses(vertices: np.ndarray, faces: np.ndarray, total: float) -> np.nda
 
 
 def _cloth_geometry(cloth: Cloth, base_dir: str):
-    """(rest vertices, triangles, pinned indices, grid resolution or None) of a cloth."""
+    """(rest vertices, triangles, pinned indices, grid resolution or None, UVs or None) of a cloth: a mesh read
+    from USD brings its ``st`` laid out for its triangles (:attr:`ClothInfo.uvs`)."""
     if cloth.is_grid:
         x = grid_vertices(cloth.resolution, cloth.size, cloth.center, cloth.orientation)
         tris = grid_triangles(cloth.resolution, cloth.orientation)
-        return x, tris, grid_pins(cloth.resolution, cloth.pin), cloth.resolution
+        return x, tris, grid_pins(cloth.resolution, cloth.pin), cloth.resolution, None
+    uvs = None
     if cloth.vertices is not None:
         x, tris = cloth.vertices, cloth.faces
     else:
         path = cloth.mesh if os.path.isabs(cloth.mesh) else os.path.join(base_dir, cloth.mesh)
         try:
-            x, tris = check_mesh_arrays(*read_usd_mesh(path, cloth.prim))
+            x, tris, uvs = read_usd_cloth_mesh(path, cloth.prim)
+            x, tris = check_mesh_arrays(x, tris)
         except SceneError as err:
             raise err if err.field in ("mesh", "prim") else SceneError("mesh", f"{path!r}: {err}") from None
     if isinstance(cloth.pin, str) and cloth.pin != "none":
@@ -151,7 +154,7 @@ def _cloth_geometry(cloth: Cloth, base_dir: str):
     pinned = np.array([p[0] for p in cloth.pin] if not isinstance(cloth.pin, str) else [], dtype=np.int64)
     if len(pinned) and pinned.max() >= len(x):
         raise SceneError("pin", f"vertex {int(pinned.max())} is out of range (mesh has {len(x)})")
-    return x, np.asarray(tris, np.int64), pinned, None
+    return x, np.asarray(tris, np.int64), pinned, None, uvs
 
 
 def structural_edges(x, tris, resolution) -> tuple[np.ndarray, np.ndarray]:
@@ -258,7 +261,7 @@ class ModelBuilder:
 
     def add_cloth(self, cloth: Cloth, *, base_dir: str = ".") -> ClothInfo:
         """Adds a grid or mesh cloth and returns where it lives."""
-        x, tris, pinned, resolution = _cloth_geometry(cloth, base_dir)
+        x, tris, pinned, resolution, uvs = _cloth_geometry(cloth, base_dir)
         start = self.particle_count
         material_start = len(self.material_ke)
         if cloth.material is None:
@@ -303,6 +306,7 @@ class ModelBuilder:
             float(cloth.mass) if cloth.material is None else float(mass.sum()),
             material=cloth.material,
             slots=slots,
+            uvs=None if uvs is None else (uvs[0], str(uvs[1])),
         )
         self.cloths.append(info)
         self.particle_count += len(x)

@@ -49,6 +49,11 @@ class ClothInfo:
     slots: tuple | None = None
     """A material cloth's springs: (modulus code per material slot, factor per slot), ``ke = factor * modulus``
     (``builder.slot_stiffness``); None for the per-spring model (three slots: stretch, shear, bend)."""
+    uvs: tuple | None = None
+    """A mesh cloth's texture coordinates as read from its USD file's ``primvars:st``, laid out for
+    :attr:`triangles`: ``(values (k, 2) float32, interpolation)``, the interpolation a ``UsdGeom`` token
+    (``vertex``, ``faceVarying``, ``uniform`` or ``constant``); None for a grid (its UVs are its grid coordinates)
+    and for a mesh without ``st`` or given as arrays."""
 
     @property
     def material_count(self) -> int:

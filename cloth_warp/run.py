@@ -17,7 +17,7 @@ import warp as wp
 
 from .checkpoint import save_checkpoint
 from .render import capture_frame, frames_from_simulator
-from .usd import UsdWriter, check_join, check_output_path, join_frames, partial_path, scene_uvs
+from .usd import UsdWriter, check_join, check_output_path, join_frames, partial_path
 
 
 class FrameExporter:
@@ -201,15 +201,16 @@ def simulate_to_usd(
     """Simulates ``frames`` frames with ``sim`` and streams them to ``path``; returns the written path.
 
     The file holds the current state at time code ``sim.frame`` and each following frame, with velocities
-    (unless ``velocities=False``), UVs (grids; mesh cloths of ``scene`` read from USD files with ``st``), a
-    material per cloth, and the colliders of every batch copy as its control has them frame by frame;
-    ``on_frame(sim)`` (a callable or a list of them, e.g. a :class:`Preview` and :class:`Checkpoints`) is called
-    after each frame is simulated. Frames are written on a background thread (:class:`FrameExporter`); clip
-    layers on ``workers`` processes (:class:`~cloth_warp.usd.UsdWriter`). ``join``: a file of the same run
-    whose frames before ``sim.frame`` go first (a run resumed from a checkpoint, written whole). If the run
-    fails or is interrupted, the frames so far are kept as a valid file (at ``path`` if nothing was there,
-    else at :func:`~cloth_warp.usd.partial_path`) whose path is attached to the exception as ``partial_output``
-    and its first and last time codes as ``kept_frames``.
+    (unless ``velocities=False``), UVs (grids; mesh cloths read from USD files with ``st``, which the model keeps
+    from its build: ``ClothInfo.uvs``), a material per cloth, and the colliders of every batch copy as its control
+    has them frame by frame; ``on_frame(sim)`` (a callable or a list of them, e.g. a :class:`Preview` and
+    :class:`Checkpoints`) is called after each frame is simulated. Frames are written on a background thread
+    (:class:`FrameExporter`); clip layers on ``workers`` processes (:class:`~cloth_warp.usd.UsdWriter`). ``join``: a
+    file of the same run whose frames before ``sim.frame`` go first (a run resumed from a checkpoint, written
+    whole). If the run fails or is interrupted, the frames so far are kept as a valid file (at ``path`` if nothing
+    was there, else at :func:`~cloth_warp.usd.partial_path`) whose path is attached to the exception as
+    ``partial_output`` and its first and last time codes as ``kept_frames``. ``scene`` is not needed and not read
+    (the UVs come with the model); it is accepted so that calls that still pass it run.
     """
     from tqdm import tqdm
 
@@ -221,7 +222,6 @@ def simulate_to_usd(
         spacing=spacing,
         chunk_frames=chunk_frames,
         velocities=velocities,
-        uvs=scene_uvs(scene) if scene is not None else None,
         planes=sim.control.planes,
         workers=workers,
         mesh_colliders=sim.control.meshes,

@@ -134,3 +134,45 @@ def test_zero_length_spring_gives_no_nan():
     sim = Simulator(model, fps=60.0, substeps=10, allow_unstable=True)
     sim.step(3)
     assert np.isfinite(sim.positions()).all()
+
+
+@pytest.mark.parametrize("interpolation", ["faceVarying", "uniform", "vertex", "varying", "constant", "none"])
+def test_a_usd_mesh_cloth_brings_its_uvs_into_the_model(tmp_path, interpolation):
+    """The builder reads a mesh cloth's ``st`` with the mesh (the output takes it from ``ClothInfo.uvs``), laid out
+    for the fans it makes of the polygons: face-varying values per triangle corner, uniform ones per triangle,
+    varying ones as vertex ones; grids and array meshes have none."""
+    from pxr import Sdf, Usd, UsdGeom, Vt
+
+    path = tmp_path / "garment.usda"
+    stage = Usd.Stage.CreateNew(str(path))
+    mesh = UsdGeom.Mesh.Define(stage, "/Garment")
+    mesh.CreatePointsAttr([(0, 1, 0), (1, 1, 0), (1, 1, 1), (0, 1, 1), (2, 1, 0.5)])
+    mesh.CreateFaceVertexCountsAttr([4, 3])  # a quad (two triangles), a triangle
+    mesh.CreateFaceVertexIndicesAttr([0, 3, 2, 1, 1, 2, 4])
+    values = {
+        "faceVarying": [(k / 8.0, 1.0 - k / 8.0) for k in range(7)],
+        "uniform": [(0.1, 0.2), (0.3, 0.4)],
+        "vertex": [(k / 4.0, 0.5) for k in range(5)],
+        "varying": [(k / 4.0, 0.5) for k in range(5)],
+        "constant": [(0.25, 0.75)],
+    }
+    if interpolation != "none":
+        st = UsdGeom.PrimvarsAPI(mesh).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray, interpolation)
+        st.Set(Vt.Vec2fArray(values[interpolation]))
+    stage.Save()
+    grid = Cloth(name="grid", resolution=(3, 3), center=(0.0, 2.0, 0.0))
+    tri = Cloth(name="tri", vertices=np.eye(3), faces=np.array([[0, 1, 2]]))
+    model = model_of([Cloth(name="g", mesh=str(path)), grid, tri], "cpu")
+    assert model.cloths[1].uvs is None and model.cloths[2].uvs is None
+    uvs = model.cloths[0].uvs
+    if interpolation == "none":
+        assert uvs is None
+        return
+    expected = np.asarray(values[interpolation], np.float32)
+    if interpolation == "faceVarying":
+        expected = expected[[0, 1, 2, 0, 2, 3, 4, 5, 6]]  # the quad's fan: corners (0, 1, 2), (0, 2, 3)
+    elif interpolation == "uniform":
+        expected = expected[[0, 0, 1]]
+    assert uvs[1] == ("vertex" if interpolation == "varying" else interpolation)
+    assert uvs[0].dtype == np.float32
+    np.testing.assert_array_equal(uvs[0], expected)

@@ -224,6 +224,27 @@ def test_mesh_uvs_come_from_the_input_mesh(tmp_path, interpolation):
         np.testing.assert_allclose(values, [(k / 5.0, 1.0 - k / 5.0) for k in range(6)])
 
 
+def test_uniform_uvs_are_written_from_the_model_per_triangle(tmp_path):
+    """The UVs come with the model (read when the mesh is built), so a run given no scene writes them: a uniform
+    ``st`` once per triangle of each polygon's fan."""
+    from pxr import Sdf, Usd, UsdGeom, Vt
+
+    _quad_mesh_file(tmp_path / "garment.usda", UsdGeom.Tokens.vertex)
+    stage = Usd.Stage.Open(str(tmp_path / "garment.usda"))
+    prim = stage.GetPrimAtPath("/Garment")
+    prim.RemoveProperty("primvars:st")
+    st = UsdGeom.PrimvarsAPI(prim).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.uniform)
+    st.Set(Vt.Vec2fArray([(0.25, 0.5), (0.75, 0.5)]))
+    stage.Save()
+    scene = Scene(cloths=[Cloth(name="g", mesh="garment.usda", mass=0.05)], base_dir=str(tmp_path))
+    sim = Simulator.from_scene(scene, device="cpu")
+    simulate_to_usd(sim, tmp_path / "u.usda", 1)
+    written = _stage(tmp_path / "u.usda")
+    out = UsdGeom.PrimvarsAPI(written.GetPrimAtPath("/World/g")).GetPrimvar("st")
+    assert out.GetInterpolation() == UsdGeom.Tokens.uniform
+    np.testing.assert_array_equal(np.asarray(out.Get()), [(0.25, 0.5), (0.25, 0.5), (0.75, 0.5), (0.75, 0.5)])
+
+
 def test_array_mesh_has_no_uvs(tmp_path):
     from pxr import UsdGeom
 

@@ -27,7 +27,7 @@ from cloth_warp.checkpoint import read_checkpoint, restore, save_checkpoint
 from cloth_warp.errors import ClothWarpError, SimulationError
 from cloth_warp.run import ColliderSampler, FrameExporter
 from cloth_warp.simulator import Simulator, resolve_device
-from cloth_warp.usd import CHUNK_BYTES, scene_uvs
+from cloth_warp.usd import CHUNK_BYTES
 
 from .plan import Shard, sub_scene
 from .usd_layers import ShardUsdWriter
@@ -124,7 +124,6 @@ def _make_sink(job: ShardJob, sim, chunk_frames: int | None):
         chunk_frames=chunk_frames,
         total_frames=job.frames,
         velocities=job.velocities,
-        uvs=scene_uvs(job.scene),
         planes=sim.control.planes,
         workers=job.options.get("workers"),
         mesh_colliders=sim.control.meshes,

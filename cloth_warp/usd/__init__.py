@@ -22,7 +22,7 @@ One job a module:
 - :mod:`~cloth_warp.usd.writer`: :class:`UsdWriter`, frames to a flat file or value clips;
 - :mod:`~cloth_warp.usd.join`: a resumed run joined to the file of its first part;
 - :mod:`~cloth_warp.usd.paths`: output paths checked, and where a failed run's frames go;
-- :mod:`~cloth_warp.usd.reading`: stages, UVs and meshes read from USD files.
+- :mod:`~cloth_warp.usd.reading`: stages and meshes read from USD files (a cloth's with its UVs, for the builder).
 
 ``pxr`` is imported inside functions only, so ``import cloth_warp`` stays light. The run loop that feeds the
 writer (progress, a background export thread, previews, checkpoints) is :mod:`cloth_warp.run`.
@@ -32,7 +32,7 @@ from .authoring import vec3f_array
 from .join import check_join, join_frames
 from .paths import check_output_path, partial_path
 from .prims import PLANE_DRAW_SIZE, PROTOTYPES, collider_paths, grid_uvs, prim_paths
-from .reading import missing_companions, open_stage, read_mesh_uvs, read_usd_mesh, read_usd_mesh_samples, scene_uvs
+from .reading import missing_companions, open_stage, read_usd_cloth_mesh, read_usd_mesh, read_usd_mesh_samples
 from .writer import CHUNK_BYTES, FLAT_LIMIT_BYTES, MAX_WORKERS, WORKER_MIN_CHUNK_BYTES, UsdWriter
 
 __all__ = [
@@ -52,9 +52,8 @@ __all__ = [
     "open_stage",
     "partial_path",
     "prim_paths",
-    "read_mesh_uvs",
+    "read_usd_cloth_mesh",
     "read_usd_mesh",
     "read_usd_mesh_samples",
-    "scene_uvs",
     "vec3f_array",
 ]

@@ -87,12 +87,8 @@ def define_static(writer, stage, *, defaults: bool):
         material.CreateInput("backColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(*CLOTH_BACK))
         materials.append(material)
     colors = [(0.85, 0.25, 0.2), (0.2, 0.45, 0.85), (0.9, 0.7, 0.2), (0.3, 0.7, 0.35)]
-    uvs = []
-    for c in m.cloths:
-        if c.resolution is not None:
-            uvs.append((grid_uvs(c.resolution), UsdGeom.Tokens.vertex))
-        else:
-            uvs.append(writer.uvs.get(c.name))
+    # A grid's UVs are its grid coordinates; a mesh cloth's were read with it (ClothInfo.uvs), or it has none.
+    uvs = [(grid_uvs(c.resolution), UsdGeom.Tokens.vertex) if c.resolution is not None else c.uvs for c in m.cloths]
     for w in range(m.world_count):
         if writer.batch_copies > 1:
             xf = UsdGeom.Xform.Define(stage, writer.roots[w])

@@ -1,6 +1,6 @@
-"""Reading USD files: a stage opened with its value-clip companions checked, a mesh's UVs laid out for the
-triangles the builder makes of it, the builder's meshes (a cloth's, a collider's, with its animation). The one
-module that the builder, the writer's join, the renderer and the scene's UVs read USD through."""
+"""Reading USD files: a stage opened with its value-clip companions checked, the builder's meshes (a cloth's with
+its UVs laid out for the triangles the builder makes of it, a collider's with its animation). The one module that
+the builder, the writer's join and the renderer read USD through."""
 
 from __future__ import annotations
 
@@ -67,71 +67,6 @@ def missing_companions(layer) -> list[str]:
     return missing
 
 
-def read_mesh_uvs(path: str, prim_path: str | None = None):
-    """The ``primvars:st`` of the ``UsdGeom.Mesh`` that :func:`read_usd_mesh` reads from
-    ``path``, laid out for the triangles it makes: ``(values (k, 2) float32, interpolation)`` or None when the
-    mesh has no ``st``. Face-varying values are re-ordered for the fan triangulation of each polygon,
-    uniform ones repeated for each triangle of a polygon."""
-    from pxr import Usd, UsdGeom
-
-    try:
-        stage = Usd.Stage.Open(path)
-    except Exception:  # noqa: BLE001 - the builder reports files it cannot open
-        return None
-    if stage is None:
-        return None
-    if prim_path is not None:
-        prim = stage.GetPrimAtPath(prim_path)
-    else:
-        prim = next((p for p in stage.Traverse() if p.IsA(UsdGeom.Mesh)), None)
-    if prim is None or not prim.IsValid() or not prim.IsA(UsdGeom.Mesh):
-        return None
-    mesh = UsdGeom.Mesh(prim)
-    primvar = UsdGeom.PrimvarsAPI(prim).GetPrimvar("st")
-    if not primvar or not primvar.HasValue():
-        return None
-    values = primvar.ComputeFlattened()
-    if values is None:
-        return None
-    values = np.asarray(values, np.float32).reshape(-1, 2)
-    interpolation = primvar.GetInterpolation()
-    counts = np.asarray(mesh.GetFaceVertexCountsAttr().Get() or [], np.int64)
-    points = len(mesh.GetPointsAttr().Get() or [])
-    if interpolation in (UsdGeom.Tokens.vertex, UsdGeom.Tokens.varying):
-        return (values, UsdGeom.Tokens.vertex) if len(values) == points else None
-    if interpolation == UsdGeom.Tokens.constant:
-        return (values[:1], UsdGeom.Tokens.constant) if len(values) else None
-    if interpolation == UsdGeom.Tokens.uniform:
-        if len(values) != len(counts):
-            return None
-        return np.repeat(values, np.maximum(counts - 2, 0), axis=0), UsdGeom.Tokens.uniform
-    if interpolation == UsdGeom.Tokens.faceVarying:
-        if len(values) != counts.sum():
-            return None
-        starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-        corners = [
-            np.stack([np.full(c - 2, s), s + 1 + np.arange(c - 2), s + 2 + np.arange(c - 2)], 1)
-            for s, c in zip(starts, counts, strict=True)
-            if c >= 3
-        ]
-        return values[np.concatenate(corners).ravel()], UsdGeom.Tokens.faceVarying
-    return None
-
-
-def scene_uvs(scene) -> dict:
-    """``{cloth name: (values, interpolation)}`` for the mesh cloths of ``scene`` read from USD files whose
-    mesh has ``primvars:st`` (grid cloths get theirs from :func:`grid_uvs`; array meshes have none)."""
-    uvs = {}
-    for cloth in scene.cloths:
-        if cloth.is_grid or cloth.mesh is None:
-            continue
-        path = cloth.mesh if os.path.isabs(cloth.mesh) else os.path.join(scene.base_dir, cloth.mesh)
-        st = read_mesh_uvs(path, cloth.prim)
-        if st is not None:
-            uvs[cloth.name] = st
-    return uvs
-
-
 # ----------------------------------------------------------------------------------------------------
 # Meshes for the builder.
 
@@ -193,6 +128,44 @@ def _mesh_faces(prim, path: str, points: int) -> np.ndarray:
     return np.concatenate(tris)
 
 
+def _mesh_uvs(prim, points: int):
+    """The ``primvars:st`` of a ``UsdGeom.Mesh`` prim of ``points`` points, laid out for the triangles
+    :func:`_mesh_faces` makes of it: ``(values (k, 2) float32, interpolation)``, or None when the mesh has no ``st``
+    (or one whose size does not match its interpolation). Face-varying values are re-ordered for the fan
+    triangulation of each polygon, uniform ones repeated for each triangle of a polygon."""
+    from pxr import UsdGeom
+
+    mesh = UsdGeom.Mesh(prim)
+    primvar = UsdGeom.PrimvarsAPI(prim).GetPrimvar("st")
+    if not primvar or not primvar.HasValue():
+        return None
+    values = primvar.ComputeFlattened()
+    if values is None:
+        return None
+    values = np.asarray(values, np.float32).reshape(-1, 2)
+    interpolation = primvar.GetInterpolation()
+    counts = np.asarray(mesh.GetFaceVertexCountsAttr().Get() or [], np.int64)
+    if interpolation in (UsdGeom.Tokens.vertex, UsdGeom.Tokens.varying):
+        return (values, UsdGeom.Tokens.vertex) if len(values) == points else None
+    if interpolation == UsdGeom.Tokens.constant:
+        return (values[:1], UsdGeom.Tokens.constant) if len(values) else None
+    if interpolation == UsdGeom.Tokens.uniform:
+        if len(values) != len(counts):
+            return None
+        return np.repeat(values, np.maximum(counts - 2, 0), axis=0), UsdGeom.Tokens.uniform
+    if interpolation == UsdGeom.Tokens.faceVarying:
+        if len(values) != counts.sum():
+            return None
+        starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+        corners = [
+            np.stack([np.full(c - 2, s), s + 1 + np.arange(c - 2), s + 2 + np.arange(c - 2)], 1)
+            for s, c in zip(starts, counts, strict=True)
+            if c >= 3
+        ]
+        return values[np.concatenate(corners).ravel()], UsdGeom.Tokens.faceVarying
+    return None
+
+
 def _world_points(prim, time) -> np.ndarray:
     """A mesh prim's points at USD time ``time`` in world space, float64 (n, 3)."""
     from pxr import UsdGeom
@@ -208,9 +181,22 @@ def read_usd_mesh(path: str, prim_path: str | None = None) -> tuple[np.ndarray, 
     Polygons are split into fans of triangles. Raises :class:`SceneError` when the file cannot be opened,
     holds no mesh, or has faces of fewer than three vertices.
     """
+    _, prim = _mesh_prim(path, prim_path)
+    return _rest_mesh(prim, path)
+
+
+def read_usd_cloth_mesh(path: str, prim_path: str | None = None):
+    """What the builder reads of a mesh cloth's file, opened once: :func:`read_usd_mesh`'s vertices and triangles,
+    and the mesh's UVs laid out for those triangles (``(values, interpolation)`` or None: :func:`_mesh_uvs`)."""
+    _, prim = _mesh_prim(path, prim_path)
+    points, faces = _rest_mesh(prim, path)
+    return points, faces, _mesh_uvs(prim, len(points))
+
+
+def _rest_mesh(prim, path: str) -> tuple[np.ndarray, np.ndarray]:
+    """A mesh prim's world points at the default time and its triangles."""
     from pxr import Usd
 
-    _, prim = _mesh_prim(path, prim_path)
     points = _world_points(prim, Usd.TimeCode.Default())
     return points, _mesh_faces(prim, path, len(points))
 

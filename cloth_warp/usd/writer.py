@@ -38,8 +38,6 @@ class UsdWriter:
         total_frames: frames expected (with the initial state: ``total_frames + 1`` samples); decides
             between a flat file and clips.
         velocities: write ``velocities`` [m/s] with the points (motion blur); each frame then needs them.
-        uvs: ``{cloth name: (values, interpolation)}`` for mesh cloths (:func:`scene_uvs`); grids get
-            :func:`grid_uvs`.
         planes: per world, its planes (the box's six walls last), as the control holds them; default the
             model's. Planes and the box are written once when every copy has the same, else per copy.
         workers: processes that build clip layers; ``None`` picks (some for large chunks, none for small
@@ -70,7 +68,6 @@ class UsdWriter:
         chunk_frames: int | None = None,
         total_frames: int | None = None,
         velocities: bool = True,
-        uvs: dict | None = None,
         planes=None,
         workers: int | None = None,
         first_copy: int = 0,
@@ -87,7 +84,6 @@ class UsdWriter:
         self.fps = float(fps)
         self.spacing = np.asarray(spacing, np.float64)
         self.velocities = bool(velocities)
-        self.uvs = dict(uvs or {})
         self.planes = [list(p) for p in planes] if planes is not None else [list(model.planes)] * model.world_count
         self._Usd = Usd  # USD is loaded when the writer is made, not at its first close
         sample_bytes = model.particle_count * 12 * (2 if self.velocities else 1)
