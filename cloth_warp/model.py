@@ -18,6 +18,7 @@ import warp as wp
 
 from ._warp import init_warp_quietly
 from .control import Control
+from .errors import SceneError
 from .motion import IDENTITY, Keyframes, quat_rotate
 
 STRETCH, SHEAR, BEND = 0, 1, 2
@@ -280,6 +281,18 @@ class Model:
     def control(self, **kwargs) -> Control:
         """A new control holding the model's parameters as built (``Control``'s keywords override them)."""
         return Control(self, **kwargs)
+
+
+def set_per_world(control, per_world: dict | None):
+    """Sets a value a world for each parameter path of ``per_world`` (a batch's ``vary``: path -> one value per
+    world) in ``control``'s host mirror (``Control.set``; ``Control.upload`` makes them live). Raises SceneError
+    naming ``vary.PATH`` for a list that is not one value a world, or a value the path does not take."""
+    w = control.model.world_count
+    for path, values in (per_world or {}).items():
+        if len(values) != w:
+            raise SceneError(f"vary.{path!r}", f"has {len(values)} values for {w} worlds")
+        for world, value in enumerate(values):
+            control.set(path, value, world, field=f"vary.{path!r}")
 
 
 def _tethers(parts: list[tuple], particles: int):

@@ -23,12 +23,12 @@ from .errors import SceneError, SimulationError
 from .forces import AERO_DEFAULTS
 from .kernels import guard, linalg
 from .kernels.guard import launch_find_bad_particle
-from .model import SPRING_KINDS, Model
+from .model import SPRING_KINDS, Model, set_per_world
 from .results import SimulatorResults
 from .scene import Scene
 from .self_collision import SelfCollision
 from .solvers import METHODS, make_solver
-from .stability import MAX_SUBSTEPS
+from .stability import MAX_SUBSTEPS, choose_substeps
 from .strain import StrainLimit
 
 _NO_BAD = np.iinfo(np.int32).max
@@ -175,12 +175,7 @@ class Simulator(SimulatorResults):
         self._checks: dict[int, object] = {}
         self._first_bad = wp.full(1, _NO_BAD, dtype=int, device=self.device)
 
-        w = model.world_count
-        for path, values in (per_world or {}).items():
-            if len(values) != w:
-                raise SceneError(f"vary.{path!r}", f"has {len(values)} values for {w} worlds")
-            for world, value in enumerate(values):
-                self.control.set(path, value, world, field=f"vary.{path!r}")
+        set_per_world(self.control, per_world)
         self._upload()
 
         self._requested_substeps = substeps
@@ -247,11 +242,7 @@ class Simulator(SimulatorResults):
 
     def _pick_substeps(self, report) -> int:
         # A frame redone with more substeps raised the count for the rest of the run: the factor stays.
-        if self._requested_substeps == "auto":
-            return min(MAX_SUBSTEPS, report.auto_substeps * self._substeps_factor)
-        n = int(self._requested_substeps)
-        report.check(n, self.allow_unstable)
-        return n * self._substeps_factor
+        return choose_substeps(report, self._requested_substeps, self.allow_unstable, self._substeps_factor)
 
     def _set_substeps(self, n: int):
         if n == self.substeps:

@@ -339,12 +339,28 @@ def _analyze(op: _Operator, frame_dt: float, drag: float) -> StabilityReport:
     return StabilityReport(h_max=h, lambda_stiffness=lam_k, lambda_damping=lam_c, frame_dt=frame_dt)
 
 
+def choose_substeps(report, requested: int | str, allow_unstable: bool = False, factor: int = 1) -> int:
+    """The substeps a frame that a run of ``requested`` substeps (``"auto"`` or a count) takes, given the solver's
+    analysis ``report`` (``Solver.analyze``): ``"auto"`` is ``report.auto_substeps`` (at most ``MAX_SUBSTEPS``), a
+    count is checked against the limit (:class:`StabilityError` beyond it unless ``allow_unstable``); either times
+    ``factor``, the doubling of frames redone with more substeps. The simulator's choice, and a sharded batch's."""
+    if requested == "auto":
+        return min(MAX_SUBSTEPS, report.auto_substeps * factor)
+    n = int(requested)
+    report.check(n, allow_unstable)
+    return n * factor
+
+
 def slow_substeps_warning(sim) -> str | None:
+    """:func:`slow_substeps_message` of a simulator's report, request and substeps."""
+    return slow_substeps_message(sim.report, sim._requested_substeps, sim.substeps)  # noqa: SLF001 - the request
+
+
+def slow_substeps_message(report, requested: int | str, substeps: int) -> str | None:
     """One line when ``substeps = "auto"`` chose more than ``SLOW_SUBSTEPS`` a frame: which term of the stability
     limit bounds the step (damping ``2 h lambda_C`` or stiffness ``h^2 lambda_K``, at the limit) and what to change;
-    None otherwise (an explicit count, or few substeps)."""
-    report = sim.report
-    if sim._requested_substeps != "auto" or sim.substeps <= SLOW_SUBSTEPS:  # noqa: SLF001 - the scene's request
+    None otherwise (an explicit count, or few substeps, or a report without a stability limit)."""
+    if requested != "auto" or substeps <= SLOW_SUBSTEPS:
         return None
     lam_k, lam_c, h = getattr(report, "lambda_stiffness", None), getattr(report, "lambda_damping", None), report.h_max
     if lam_k is None or lam_c is None:
@@ -357,6 +373,5 @@ def slow_substeps_warning(sim) -> str | None:
         term = f"stiffness (h^2 lambda_K = {stiffness:.3g} against 2 h lambda_C = {damping:.3g} at the limit)"
         change = "lower the stiffness (ke, or a material's stiffness), raise the mass, or use fewer particles"
     return (
-        f'substeps = "auto" chose {sim.substeps} substeps a frame, which will be slow; the limit is set by {term}: '
-        f"{change}"
+        f'substeps = "auto" chose {substeps} substeps a frame, which will be slow; the limit is set by {term}: {change}'
     )

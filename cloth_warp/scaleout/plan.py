@@ -1,6 +1,7 @@
 """How a batch is cut into shards, and what each shard runs: the contiguous copy ranges, the sub-scene of one
 range (its copies' varied values sliced from the batch's, never recomputed) and the settings every shard must
-share with the single-process run for its bits to match (the substep count, chosen once for the whole batch).
+share with the single-process run for its bits to match (the substep count, chosen once for the whole batch by the
+solver's analysis of the whole batch's model and parameters: no simulator is built for it).
 """
 
 from __future__ import annotations
@@ -9,10 +10,12 @@ import dataclasses
 import math
 from dataclasses import dataclass
 
+from cloth_warp.builder import ModelBuilder
 from cloth_warp.errors import SceneError
+from cloth_warp.model import set_per_world
 from cloth_warp.scene import Batch, Scene
-from cloth_warp.simulator import Simulator
-from cloth_warp.stability import slow_substeps_warning
+from cloth_warp.solvers.implicit import DEFAULT_ITERATIONS, DEFAULT_TOLERANCE, ImplicitSolver
+from cloth_warp.stability import analyze, choose_substeps, slow_substeps_message
 
 
 @dataclass(frozen=True)
@@ -80,6 +83,37 @@ def batch_substeps(scene: Scene, device) -> tuple[int, str, str | None]:
     on ``device``:
     ``substeps = "auto"`` is the stability (or accuracy) analysis of every copy together, so it is made once here
     and every shard runs the number it gives; an explicit count is checked here against the whole batch's limit
-    (a shard's own limit may be looser). Raises StabilityError or SceneError before anything is written."""
-    sim = Simulator.from_scene(scene, device=device)
-    return sim.substeps, sim.stability_summary(), slow_substeps_warning(sim)
+    (a shard's own limit may be looser). Raises StabilityError or SceneError before anything is written.
+
+    The numbers are those of ``Simulator.from_scene(scene, device=device)`` (its ``substeps``, ``stability_summary()``
+    and ``slow_substeps_warning``), from what its analysis reads: the whole batch's model and the parameters of its
+    control with the batch's varied values (``device``: a Warp device or its name, as ``check_devices`` gives)."""
+    sim = scene.simulation
+    model = ModelBuilder.from_scene(scene).finalize(device, worlds=scene.copies)
+    # The analyses read gravity (implicit), drag and the host mirrors of stiffness, damping and masses (explicit).
+    control = model.control(gravity=sim.gravity, drag=sim.drag)
+    set_per_world(control, scene.batch.vary if scene.batch is not None else None)
+    report = solver_report(model, control, 1.0 / sim.fps, sim)
+    substeps = choose_substeps(report, sim.substeps, sim.allow_unstable)
+    return substeps, report.describe(substeps), slow_substeps_message(report, sim.substeps, substeps)
+
+
+@dataclass(frozen=True)
+class _ImplicitSettings:
+    """What the implicit solver's analysis reads of the solver (``ImplicitSolver.analyze``): its model and its
+    settings, none of the arrays the solver would allocate."""
+
+    model: object
+    iterations: int
+    tolerance: float
+
+
+def solver_report(model, control, frame_dt: float, simulation):
+    """The report ``Solver.analyze`` gives for the solver a simulator of ``simulation``'s integrator makes (method
+    ``"auto"``), linearised about the initial shape: the explicit solvers' stability limit
+    (:func:`cloth_warp.stability.analyze`), the implicit one's accuracy bound, without building the solver."""
+    if simulation.integrator != "implicit":
+        return analyze(model, frame_dt, control=control)
+    iterations = DEFAULT_ITERATIONS if simulation.iterations is None else int(simulation.iterations)
+    tolerance = DEFAULT_TOLERANCE if simulation.tolerance is None else float(simulation.tolerance)
+    return ImplicitSolver.analyze(_ImplicitSettings(model, iterations, tolerance), control, frame_dt, None)
