@@ -7,7 +7,7 @@ import pytest
 import cloth_warp as cw
 from cloth_warp.model import Model
 from cloth_warp.scaleout.plan import batch_substeps
-from cloth_warp.solvers.base import Solver
+from cloth_warp.solvers import SOLVERS, Solver
 from cloth_warp.stability import SLOW_SUBSTEPS, slow_substeps_warning
 
 SOFT = cw.Material(density=0.15, stretch_stiffness=50.0, shear_stiffness=5.0, bending_stiffness=1e-6)
@@ -53,7 +53,7 @@ def no_simulator(monkeypatch):
     def choice(scene):
         expected.append(simulator_choice(scene))  # before the patches
         with monkeypatch.context() as patch:
-            for cls in (cw.Simulator, Solver, *Solver.__subclasses__()):
+            for cls in (cw.Simulator, Solver, *SOLVERS.values()):
                 patch.setattr(cls, "__init__", refuse)
             patch.setattr(Model, "state", refuse)
             return batch_substeps(scene, "cpu")
