@@ -21,7 +21,7 @@ from .contacts import Contacts
 from .control import ControlSnapshot
 from .errors import SceneError, SimulationError
 from .forces import AERO_DEFAULTS
-from .kernels import guard, linalg
+from .kernels import guard, linalg, mesh_query
 from .kernels.guard import launch_find_bad_particle
 from .model import SPRING_KINDS, Model
 from .results import SimulatorResults
@@ -340,8 +340,9 @@ class Simulator(SimulatorResults):
         while a module compiles (seconds, once per machine) Python cannot act on Ctrl-C: interrupted then, the
         run stops when the compile ends, with nothing written yet.
         """
-        # guard: the bad-state check of every frame.
-        for module in [*self.solver.all_kernels(), *self.contacts.kernels(), guard]:
+        # guard: the bad-state check of every frame; mesh_query: the mesh colliders' detection and refits.
+        meshes = [mesh_query] if self.model.mesh_colliders else []
+        for module in [*self.solver.all_kernels(), *self.contacts.kernels(), *meshes, guard]:
             wp.load_module(module, device=self.device)
 
     def _advance(self):

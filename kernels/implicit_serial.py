@@ -31,6 +31,9 @@ from .springs import Adjacency, Bending
 # kernels/implicit.py); unrolled, the CPU frame ran about 20% faster at 32^2 (7.4 against 9.1 ms a sweep).
 wp.set_module_options({"enable_backward": False})
 
+CPU_ONLY = True
+"""Built by the CPU device only (tests/test_cuda_compile.py leaves it out)."""
+
 
 @wp.func
 def serial_substep(

@@ -9,22 +9,30 @@ import struct
 import pytest
 import warp as wp
 
-MODULES = (
-    "verlet",
-    "springs",
-    "guard",
-    "collide",
-    "render",
-    "linalg",
-    "implicit",
-    "multigrid",
-    "self_collide",
-    "self_detect",
-    "self_respond",
-    "strain",
-)
-# (params.py and energy.py hold structs and functions only: energy's are compiled inside implicit's and
-# multigrid's kernels)
+
+def kernel_modules() -> list:
+    """Every module of ``cloth_warp.kernels`` (subpackages too) that defines a kernel, but those only the CPU device
+    builds (``CPU_ONLY = True``: one-thread frames); modules of functions and structs only are compiled inside the
+    kernels that use them. Found, not listed: a new kernel module is compiled without anyone adding it here."""
+    import importlib
+    import pkgutil
+
+    import cloth_warp.kernels as package
+
+    found = []
+    for info in pkgutil.walk_packages(package.__path__, package.__name__ + "."):
+        module = importlib.import_module(info.name)
+        defines = any(isinstance(v, wp.Kernel) and v.func.__module__ == info.name for v in vars(module).values())
+        if defines and not getattr(module, "CPU_ONLY", False):
+            found.append(module)
+    return found
+
+
+def test_kernel_modules_are_found():
+    names = {m.__name__.rsplit(".", 1)[-1] for m in kernel_modules()}
+    # Those the solvers and passes launch on CUDA; the CPU's one-thread implicit frames are not among them.
+    assert {"verlet", "springs", "collide", "mesh_query", "implicit", "strain", "self_collide"} <= names, names
+    assert "implicit_serial" not in names
 
 
 def _nvrtc_archs():
@@ -65,11 +73,9 @@ def register_counts(cubin: str) -> dict:
 
 @pytest.mark.skipif(90 not in _nvrtc_archs(), reason="this warp-lang build has no NVRTC for sm_90")
 def test_kernels_compile_for_cuda():
-    import importlib
-
     from cloth_warp.kernels.verlet import frame_serial_kernel, step_gather_kernel
 
-    modules = [importlib.import_module(f"cloth_warp.kernels.{name}") for name in MODULES]
+    modules = kernel_modules()
     # The kernels made by factories, one module per variant (the serial frame is the CPU's, but compiles anywhere).
     variants = [("grid", True, False), ("rows", True, False), ("grid", False, True), ("rows", True, True)]
     modules += [step_gather_kernel(*v).module for v in variants]

@@ -1,5 +1,5 @@
 """Triangle-mesh colliders on the device: one ``wp.Mesh`` each, shared by every batch copy, and each copy's pose and
-contact parameters (the kernels are ``kernels/collide.py``'s ``query_mesh`` and its companions).
+contact parameters (the kernels are ``kernels/mesh_query.py``'s ``query_mesh`` and its companions).
 
 Per frame (:meth:`MeshColliders.begin_frame`, on the host) each copy's pose at the frame's start and end comes from
 its keyframes and ``translate``, and a mesh with animated points gets its points at both ends (its samples
@@ -17,8 +17,8 @@ import numpy as np
 import warp as wp
 
 from cloth_warp.errors import SceneError
-from cloth_warp.kernels import collide
-from cloth_warp.kernels.collide import MeshInfo, MeshPose
+from cloth_warp.kernels import mesh_query
+from cloth_warp.kernels.collider_types import MeshInfo, MeshPose
 from cloth_warp.motion import axis_angle, quat_conj, quat_mul, quat_rotate
 
 FIELDS = ("translate", "friction", "restitution", "thickness")
@@ -195,7 +195,7 @@ class MeshColliders:
                 self._normals(mesh, offsets, corners, vertex_start)
         if substep == 0:
             wp.launch(
-                collide.detect_mesh_faces,
+                mesh_query.detect_mesh_faces,
                 dim=state.particle_q.shape[0],
                 inputs=[params, self.colliders, state.particle_q, state.particle_dq, substeps],
                 device=d,
@@ -207,7 +207,7 @@ class MeshColliders:
 
     def _interpolate(self, mesh, start, end, alpha: float):
         wp.launch(
-            collide.interpolate_mesh_points,
+            mesh_query.interpolate_mesh_points,
             dim=mesh.points.shape[0],
             inputs=[start, end, alpha, self.frame_dt],
             outputs=[mesh.points, mesh.velocities],
@@ -216,7 +216,7 @@ class MeshColliders:
 
     def _normals(self, mesh, offsets, corners, vertex_start: int):
         wp.launch(
-            collide.update_vertex_normals,
+            mesh_query.update_vertex_normals,
             dim=mesh.points.shape[0],
             inputs=[mesh.id, offsets, corners, vertex_start],
             outputs=[self.colliders.mesh_vertex_normal],
