@@ -177,7 +177,7 @@ def newton_model(device, ours: Ours, solver: str):
     if solver == "vbd":
         # Newton colours by triangles and bending edges only; our springs reach two apart and across both
         # diagonals, so colour as our implicit solver does: (i mod 3, j mod 3).
-        from cloth_warp.solvers.implicit import grid_colors
+        from cloth_warp.solvers.implicit_setup import grid_colors
 
         b.set_coloring(grid_colors(ours.n, ours.n))
     model = b.finalize(device=wp.get_device(device))

@@ -25,14 +25,19 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
-from cloth_warp.contacts import GAMMA, contact_lists
 from cloth_warp.errors import SceneError
 from cloth_warp.kernels import implicit, implicit_serial, self_collide
 from cloth_warp.kernels import multigrid as multigrid_kernels
-from cloth_warp.kernels.energy import Air, Limits, SelfContacts
+from cloth_warp.kernels.energy import Air
 from cloth_warp.kernels.implicit import Colors, Solve
-from cloth_warp.kernels.self_collide import Topology, VertexPairs
 from cloth_warp.solvers.base import Solver, substep_end
+from cloth_warp.solvers.implicit_setup import (
+    greedy_colors,
+    grid_colors,
+    rest_spacing,
+    self_contact_lists,
+    strain_bounds,
+)
 from cloth_warp.solvers.multigrid import Multigrid
 from cloth_warp.solvers.verlet import bending_rows, rows_adjacency
 
@@ -41,6 +46,16 @@ DEFAULT_ITERATIONS = 200
 DEFAULT_TOLERANCE = 3.0e-2
 """The residual a substep sweeps to: no vertex's remaining Newton correction larger than this fraction of the step's
 largest motion (both per rest spacing; the motion counted as at least ``MOTION_FLOOR`` of it)."""
+
+
+ROUND_ITERATIONS = 2
+"""With self-contact, iterations between two detections within a substep: detection is repeated at the iterate, so the
+bounds hold each round's motion, not the substep's (a cloth falling 16 mm a substep onto itself needs a range of
+16 / 0.4 mm for one detection, which lists every 43 mm neighbour of a 24^2 sheet)."""
+RANGE_MOTION = 2.5
+"""A round's detection range: the pairs within this many times the last round's largest move (at least the
+thickness' ``RANGE_THICKNESSES``, at most ``RANGE_CAP`` thicknesses)."""
+RANGE_CAP = 3.0
 
 
 # substeps = "auto": backward Euler damps a mode of angular frequency w by a factor exp(-w^2 h / 2) a second (its
@@ -125,149 +140,6 @@ class Convergence:
         )
 
 
-def grid_colors(n0: int, n1: int) -> list[np.ndarray]:
-    """A grid's vertices in 9 colours, ``(i mod 3, j mod 3)``: two vertices of a colour are 3 or more apart along
-    a grid direction, beyond every spring (at most 2) and bending stencil (at most 2)."""
-    i, j = np.meshgrid(np.arange(n0), np.arange(n1))
-    colour = ((j % 3) * 3 + (i % 3)).ravel()
-    return [np.flatnonzero(colour == c) for c in range(9) if np.any(colour == c)]
-
-
-def greedy_colors(n: int, pairs: np.ndarray) -> list[np.ndarray]:
-    """Vertices coloured so that no two coupled ones (``pairs``, (k, 2)) share a colour, greedily in order."""
-    neighbours = [[] for _ in range(n)]
-    for a, b in pairs:
-        neighbours[a].append(b)
-        neighbours[b].append(a)
-    colour = np.full(n, -1)
-    for v in range(n):
-        used = {colour[u] for u in neighbours[v]}
-        c = 0
-        while c in used:
-            c += 1
-        colour[v] = c
-    return [np.flatnonzero(colour == c) for c in range(colour.max() + 1)]
-
-
-def _rows(owner: np.ndarray, n: int, *columns: np.ndarray):
-    """Compressed rows of the entries ``columns`` grouped by ``owner`` (stable): (offsets, *columns in row order)."""
-    order = np.argsort(owner, kind="stable")
-    offsets = np.concatenate([[0], np.cumsum(np.bincount(owner, minlength=n))]).astype(np.int32)
-    return (offsets, *(c[order] for c in columns))
-
-
-def _limits(model, device) -> Limits:
-    """The model's strain bounds as the sweeps read them (one-element placeholders where there are none)."""
-    lim = Limits()
-    n, worlds = model.particles_per_world, model.world_count
-    one_i, one_f = np.zeros(1, np.int32), np.zeros(1, np.float32)
-    if model.strain_edges is None:
-        a = b = rest = limit = material = np.zeros(0)
-        offsets, edge, other = np.zeros(n + 1, np.int32), one_i, one_i
-    else:
-        pairs, _, rest, limit = model.strain_edges
-        a, b = pairs[:, 0].astype(np.int64), pairs[:, 1].astype(np.int64)
-        # The spring along each edge (a grid's stretch springs, a mesh's edge springs): its ke scales the penalty.
-        springs = np.sort(model.springs_local.astype(np.int64), axis=1)
-        key = springs[:, 0] * n + springs[:, 1]
-        order = np.argsort(key)
-        ek = np.minimum(a, b) * n + np.maximum(a, b)
-        at = np.clip(np.searchsorted(key[order], ek), 0, max(len(key) - 1, 0))
-        found = (len(key) > 0) & (key[order][at] == ek) if len(key) else np.zeros(len(ek), bool)
-        material = np.where(found, model.materials_local[order][at] if len(key) else -1, -1)
-        e = np.arange(len(a))
-        offsets, edge, other = _rows(np.concatenate([a, b]), n, np.concatenate([e, e]), np.concatenate([b, a]))
-    lim.offsets = wp.array(offsets, dtype=int, device=device)
-    lim.edge = wp.array(np.asarray(edge, np.int32) if len(edge) else one_i, dtype=int, device=device)
-    lim.other = wp.array(np.asarray(other, np.int32) if len(other) else one_i, dtype=int, device=device)
-    lim.edge_a = wp.array(np.asarray(a, np.int32) if len(a) else one_i, dtype=int, device=device)
-    lim.edge_b = wp.array(np.asarray(b, np.int32) if len(b) else one_i, dtype=int, device=device)
-    lim.edge_rest = wp.array(np.asarray(rest, np.float32) if len(a) else one_f, dtype=float, device=device)
-    lim.edge_limit = wp.array(np.asarray(limit, np.float32) if len(a) else one_f, dtype=float, device=device)
-    lim.edge_material = wp.array(np.asarray(material, np.int32) if len(a) else one_i, dtype=int, device=device)
-    lim.edges_per_world = len(a)
-    lim.edge_lambda = wp.zeros(max(len(a) * worlds, 1), dtype=float, device=device)
-    if model.tethers is None:
-        lim.tether_offsets = wp.array(one_i, dtype=int, device=device)
-        lim.tether_pin = wp.array(one_i, dtype=int, device=device)
-        lim.tether_rest = lim.tether_limit = wp.array(one_f, dtype=float, device=device)
-        lim.tethers_per_world = 0
-    else:
-        t_offsets, pin, length, t_limit = model.tethers
-        lim.tether_offsets = wp.array(t_offsets, dtype=int, device=device)
-        lim.tether_pin = wp.array(pin, dtype=int, device=device)
-        lim.tether_rest = wp.array(length, dtype=float, device=device)
-        lim.tether_limit = wp.array(t_limit, dtype=float, device=device)
-        lim.tethers_per_world = len(pin)
-    lim.tether_lambda = wp.zeros(max(lim.tethers_per_world * worlds, 1), dtype=float, device=device)
-    return lim
-
-
-ROUND_ITERATIONS = 2
-"""With self-contact, iterations between two detections within a substep: detection is repeated at the iterate, so the
-bounds hold each round's motion, not the substep's (a cloth falling 16 mm a substep onto itself needs a range of
-16 / 0.4 mm for one detection, which lists every 43 mm neighbour of a 24^2 sheet)."""
-RANGE_MOTION = 2.5
-"""A round's detection range: the pairs within this many times the last round's largest move (at least the
-thickness' ``RANGE_THICKNESSES``, at most ``RANGE_CAP`` thicknesses)."""
-RANGE_CAP = 3.0
-PAIRS_PER_VERTEX = 128
-"""Self-contact pairs a vertex's energy sees at most (each listed pair is seen by its four members; a vertex past
-this keeps the others' bounds only)."""
-FRICTION_BETWEEN_LAYERS = 0.3
-"""Coulomb friction between layers of cloth (as the explicit solvers' self-collision pass)."""
-
-
-def _self_contacts(device, detection=None) -> SelfContacts:
-    """The self-contact terms of the sweeps: ``detection``'s pairs (a
-    :class:`~cloth_warp.contacts.SelfContactDetection`), or disabled placeholders."""
-    sc = SelfContacts()
-    pairs = VertexPairs()
-    if detection is None:
-        sc.enabled = 0
-        topo = Topology()
-        topo.tri = wp.zeros(1, dtype=wp.vec3i, device=device)
-        topo.tri_offsets = topo.tri_owned = wp.zeros(1, dtype=int, device=device)
-        topo.edge = wp.zeros(1, dtype=wp.vec2i, device=device)
-        topo.rest = wp.zeros(1, dtype=wp.vec3, device=device)
-        topo.cloth = wp.zeros(1, dtype=int, device=device)
-        topo.particles_per_world = 1
-        topo.edges_per_world = 1
-        sc.topo = topo
-        sc.lists = contact_lists(device, 1, 1, 1, 1)
-        pairs.pair = wp.zeros((1, 1), dtype=int, device=device)
-        pairs.count = wp.zeros(1, dtype=int, device=device)
-        pairs.capacity = 1
-        pairs.vt_slots = 1
-        pairs.plane = wp.zeros(1, dtype=wp.vec4, device=device)
-    else:
-        sc.enabled = 1
-        sc.topo = detection.topology
-        sc.lists = detection.lists
-        n = detection.particle_count
-        pairs.pair = wp.zeros((n, PAIRS_PER_VERTEX), dtype=int, device=device)
-        pairs.count = wp.zeros(n, dtype=int, device=device)
-        pairs.capacity = detection.capacity
-        pairs.vt_slots = n * detection.capacity
-        pairs.plane = wp.zeros(max(pairs.vt_slots + detection.edge_count * detection.capacity, 1), dtype=wp.vec4,
-                               device=device)  # fmt: skip
-    sc.pairs = pairs
-    sc.friction = FRICTION_BETWEEN_LAYERS
-    sc.gamma = GAMMA
-    return sc
-
-
-def _spacing(model) -> np.ndarray:
-    """Each vertex's rest spacing [m]: its shortest spring (1 m for a vertex without springs)."""
-    n = model.particles_per_world
-    spacing = np.full(n, np.inf)
-    pairs, rest = model.springs_local.astype(np.int64), model.rest_length_local.astype(np.float64)
-    for k in range(2):
-        np.minimum.at(spacing, pairs[:, k], rest)
-    spacing[~np.isfinite(spacing) | (spacing <= 0.0)] = 1.0
-    return spacing.astype(np.float32)
-
-
 @dataclass
 class _Positions:
     """Positions and moves as detection reads a state's: ``particle_q`` and ``particle_dq``."""
@@ -311,7 +183,7 @@ class ImplicitSolver(Solver):
         d = self.device
         self.adjacency = rows_adjacency(model)
         self.bending = bending_rows(model)
-        self.limits = _limits(model, d)
+        self.limits = strain_bounds(model, d)
         self.color_sets = self._colors(model)
         self.colors = Colors()
         offsets = np.concatenate([[0], np.cumsum([len(c) for c in self.color_sets])]).astype(np.int32)
@@ -319,7 +191,7 @@ class ImplicitSolver(Solver):
         self.colors.vertex = wp.array(np.concatenate(self.color_sets).astype(np.int32), dtype=int, device=d)
         worlds = model.world_count
         s = self.solve = Solve()
-        s.spacing = wp.array(_spacing(model), dtype=float, device=d)
+        s.spacing = wp.array(rest_spacing(model), dtype=float, device=d)
         s.residual = wp.zeros(worlds, dtype=float, device=d)
         s.motion = wp.zeros(worlds, dtype=float, device=d)
         s.violation = wp.zeros(worlds, dtype=float, device=d)
@@ -347,7 +219,7 @@ class ImplicitSolver(Solver):
         self._begin_dim = max(
             model.particle_count, worlds, self.limits.edge_lambda.shape[0], self.limits.tether_lambda.shape[0]
         )
-        self.self_contacts = _self_contacts(d)
+        self.self_contacts = self_contact_lists(d)
         """The self-contact pairs the sweeps see (disabled until :meth:`bind` gives a detection)."""
         self.detection = None
         self.serial = not d.is_cuda
@@ -391,7 +263,7 @@ class ImplicitSolver(Solver):
         them: allocates the per-vertex pair lists (before any capture)."""
         if contacts.self_contact is not None:
             self.detection = contacts.self_contact
-            self.self_contacts = _self_contacts(self.device, self.detection)
+            self.self_contacts = self_contact_lists(self.device, self.detection)
             contacts.solver_detects = True
             self._motion = wp.zeros(self.model.particle_count, dtype=wp.vec3, device=self.device)
             """Each vertex's move since the last detection (scratch: the next detection's range)."""
