@@ -14,7 +14,7 @@ from cloth_warp.builder import ModelBuilder
 from cloth_warp.errors import SceneError
 from cloth_warp.model import set_per_world
 from cloth_warp.scene import Batch, Scene
-from cloth_warp.solvers.implicit import DEFAULT_ITERATIONS, DEFAULT_TOLERANCE, ImplicitSolver
+from cloth_warp.solvers.implicit import DEFAULT_ITERATIONS, DEFAULT_TOLERANCE, implicit_report
 from cloth_warp.stability import analyze, choose_substeps, slow_substeps_message
 
 
@@ -98,16 +98,6 @@ def batch_substeps(scene: Scene, device) -> tuple[int, str, str | None]:
     return substeps, report.describe(substeps), slow_substeps_message(report, sim.substeps, substeps)
 
 
-@dataclass(frozen=True)
-class _ImplicitSettings:
-    """What the implicit solver's analysis reads of the solver (``ImplicitSolver.analyze``): its model and its
-    settings, none of the arrays the solver would allocate."""
-
-    model: object
-    iterations: int
-    tolerance: float
-
-
 def solver_report(model, control, frame_dt: float, simulation):
     """The report ``Solver.analyze`` gives for the solver a simulator of ``simulation``'s integrator makes (method
     ``"auto"``), linearised about the initial shape: the explicit solvers' stability limit
@@ -116,4 +106,4 @@ def solver_report(model, control, frame_dt: float, simulation):
         return analyze(model, frame_dt, control=control)
     iterations = DEFAULT_ITERATIONS if simulation.iterations is None else int(simulation.iterations)
     tolerance = DEFAULT_TOLERANCE if simulation.tolerance is None else float(simulation.tolerance)
-    return ImplicitSolver.analyze(_ImplicitSettings(model, iterations, tolerance), control, frame_dt, None)
+    return implicit_report(model, control, frame_dt, iterations, tolerance)

@@ -485,10 +485,15 @@ class ImplicitSolver(Solver):
         )
 
     def analyze(self, control, frame_dt, q):
-        x = self.model.initial_q
-        extent = float(np.ptp(x.reshape(self.model.world_count, -1, 3)[0], axis=0).max()) if len(x) else 0.0
-        g = float(np.linalg.norm(control.gravity_host, axis=1).max()) if len(control.gravity_host) else 0.0
-        omega2 = g / extent if extent > 0.0 else 0.0
-        return ImplicitReport(
-            frame_dt=frame_dt, iterations=self.iterations, tolerance=self.tolerance, swing_omega2=omega2
-        )
+        return implicit_report(self.model, control, frame_dt, self.iterations, self.tolerance)
+
+
+def implicit_report(model, control, frame_dt: float, iterations: int, tolerance: float) -> ImplicitReport:
+    """What the implicit integrator's substep count rests on for ``model`` (its initial shape) and ``control`` (its
+    gravity): the swing of the whole cloth, ``g / L``, with ``L`` its largest extent. It needs no solver: a sharded
+    batch's plan asks it without building one (``cloth_warp/scaleout/plan.py``)."""
+    x = model.initial_q
+    extent = float(np.ptp(x.reshape(model.world_count, -1, 3)[0], axis=0).max()) if len(x) else 0.0
+    g = float(np.linalg.norm(control.gravity_host, axis=1).max()) if len(control.gravity_host) else 0.0
+    omega2 = g / extent if extent > 0.0 else 0.0
+    return ImplicitReport(frame_dt=frame_dt, iterations=iterations, tolerance=tolerance, swing_omega2=omega2)
