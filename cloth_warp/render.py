@@ -17,7 +17,7 @@ import warp as wp
 
 from .colors import CLOTH_BACK, CLOTH_FRONT
 from .errors import SceneError
-from .kernels.render import Camera, render_samples, resolve_pixels
+from .kernels.render import Camera, Scene, Shading, render_samples, resolve_pixels
 from .usd.reading import open_stage
 
 CAMERAS = ("auto", "front", "side", "top")
@@ -155,33 +155,23 @@ class Renderer:
         if has_collider:
             self._collider = self._refit(self._collider, collider_triangles, collider_points)
         collider_id = self._collider.id if has_collider else wp.uint64(0)
-        centers = wp.array(np.asarray(sphere_centers, np.float32).reshape(-1, 3), dtype=wp.vec3, device=d)
-        radius = wp.array(np.asarray(sphere_radius, np.float32).reshape(-1), dtype=float, device=d)
-        plane = wp.array(np.asarray(planes, np.float32).reshape(-1, 4), dtype=wp.vec4, device=d)
+        scene = Scene()
+        scene.mesh, scene.has_mesh = mesh_id, has_mesh
+        scene.collider, scene.has_collider = collider_id, has_collider
+        scene.sphere_center = wp.array(np.asarray(sphere_centers, np.float32).reshape(-1, 3), dtype=wp.vec3, device=d)
+        scene.sphere_radius = wp.array(np.asarray(sphere_radius, np.float32).reshape(-1), dtype=float, device=d)
+        scene.plane = wp.array(np.asarray(planes, np.float32).reshape(-1, 4), dtype=wp.vec4, device=d)
+        shading = Shading()
+        shading.key_dir = wp.vec3(*(np.array([-0.45, -1.0, -0.35]) / np.linalg.norm([-0.45, -1.0, -0.35])))
+        shading.fill_dir = wp.vec3(*(np.array([0.6, -0.3, 0.7]) / np.linalg.norm([0.6, -0.3, 0.7])))
+        shading.cloth_front, shading.cloth_back = wp.vec3(*CLOTH_FRONT), wp.vec3(*CLOTH_BACK)
+        shading.checker = float(checker)
         cam = camera
         cam.width, cam.height = self.width * self.ss, self.height * self.ss
-        key = wp.vec3(*(np.array([-0.45, -1.0, -0.35]) / np.linalg.norm([-0.45, -1.0, -0.35])))
-        fill = wp.vec3(*(np.array([0.6, -0.3, 0.7]) / np.linalg.norm([0.6, -0.3, 0.7])))
         wp.launch(
             render_samples,
             dim=(self.height * self.ss, self.width * self.ss),
-            inputs=[
-                mesh_id,
-                has_mesh,
-                collider_id,
-                has_collider,
-                centers,
-                radius,
-                centers.shape[0],
-                plane,
-                plane.shape[0],
-                float(checker),
-                cam,
-                key,
-                fill,
-                wp.vec3(*CLOTH_FRONT),
-                wp.vec3(*CLOTH_BACK),
-            ],
+            inputs=[scene, cam, shading],
             outputs=[self.samples],
             device=d,
         )

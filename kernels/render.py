@@ -30,6 +30,33 @@ class Camera:
     height: int
 
 
+@wp.struct
+class Scene:
+    """What a ray can hit: the cloth's and the mesh colliders' ``wp.Mesh`` (ids; ``has_*`` 0 where there is none),
+    spheres and planes."""
+
+    mesh: wp.uint64
+    has_mesh: int
+    collider: wp.uint64
+    has_collider: int
+    sphere_center: wp.array[wp.vec3]
+    sphere_radius: wp.array[float]
+    plane: wp.array[wp.vec4]
+    """Planes ``(n, n . p)``, seen from the side ``n`` points to."""
+
+
+@wp.struct
+class Shading:
+    """The lights (unit directions they shine along) and the albedos that are not the floor's checker."""
+
+    key_dir: wp.vec3
+    fill_dir: wp.vec3
+    cloth_front: wp.vec3
+    cloth_back: wp.vec3
+    checker: float
+    """Floor checker square [m]."""
+
+
 @wp.func
 def hit_sphere(o: wp.vec3, d: wp.vec3, c: wp.vec3, r: float):
     oc = o - c
@@ -48,52 +75,48 @@ def hit_sphere(o: wp.vec3, d: wp.vec3, c: wp.vec3, r: float):
 
 
 @wp.func
-def first_hit(
-    mesh: wp.uint64,
-    has_mesh: int,
-    collider: wp.uint64,
-    has_collider: int,
-    sphere_center: wp.array[wp.vec3],
-    sphere_radius: wp.array[float],
-    sphere_count: int,
-    plane: wp.array[wp.vec4],
-    plane_count: int,
-    o: wp.vec3,
-    d: wp.vec3,
-    with_planes: int,
-):
-    """Nearest hit along the ray: (t, kind, index, normal, front side)."""
+def hit_mesh(mesh: wp.uint64, o: wp.vec3, d: wp.vec3, t_max: float):
+    """The nearest face of ``mesh`` along the ray before ``t_max``: (hit, t, face, its unit normal turned towards the
+    ray's origin, whether that is the face's front side)."""
+    q = wp.mesh_query_ray(mesh, o, d, t_max)
+    n = wp.vec3(0.0, 1.0, 0.0)
+    front = 1
+    if q.result:
+        n = wp.normalize(q.normal)
+        if wp.dot(n, d) > 0.0:
+            n = -n
+            front = 0
+    return q.result, q.t, q.face, n, front
+
+
+@wp.func
+def first_hit(scene: Scene, o: wp.vec3, d: wp.vec3, with_planes: int):
+    """Nearest hit along the ray from ``o`` along ``d`` (planes only ``with_planes``): (t, kind, index, normal, front
+    side)."""
     best = float(MISS)
     kind = int(KIND_NONE)
     index = -1
     normal = wp.vec3(0.0, 1.0, 0.0)
     front = 1
-    if has_mesh != 0:
-        q = wp.mesh_query_ray(mesh, o, d, best)
-        if q.result:
-            best = q.t
+    if scene.has_mesh != 0:
+        hit, t, face, n, side = hit_mesh(scene.mesh, o, d, best)
+        if hit:
+            best = t
             kind = KIND_CLOTH
-            index = q.face
-            n = wp.normalize(q.normal)
-            front = 1
-            if wp.dot(n, d) > 0.0:
-                n = -n
-                front = 0
+            index = face
             normal = n
-    if has_collider != 0:
-        qc = wp.mesh_query_ray(collider, o, d, best)
-        if qc.result:
-            best = qc.t
+            front = side
+    if scene.has_collider != 0:
+        hit, t, face, n, _side = hit_mesh(scene.collider, o, d, best)
+        if hit:  # one colour on both sides
+            best = t
             kind = KIND_COLLIDER
-            index = qc.face
-            n = wp.normalize(qc.normal)
-            if wp.dot(n, d) > 0.0:
-                n = -n
+            index = face
             normal = n
             front = 1
-    for k in range(sphere_count):
-        c = sphere_center[k]
-        t = hit_sphere(o, d, c, sphere_radius[k])
+    for k in range(scene.sphere_center.shape[0]):
+        c = scene.sphere_center[k]
+        t = hit_sphere(o, d, c, scene.sphere_radius[k])
         if t < best:
             best = t
             kind = KIND_SPHERE
@@ -101,8 +124,8 @@ def first_hit(
             normal = wp.normalize(o + d * t - c)
             front = 1
     if with_planes != 0:
-        for k in range(plane_count):
-            pl = plane[k]
+        for k in range(scene.plane.shape[0]):
+            pl = scene.plane[k]
             n = wp.vec3(pl[0], pl[1], pl[2])
             denom = wp.dot(n, d)
             if denom < 0.0:  # seen from the free side only
@@ -155,22 +178,10 @@ def floor_albedo(camera: Camera, checker: float, d: wp.vec3, n: wp.vec3, p: wp.v
 
 @wp.kernel(grid_stride=False)
 def render_samples(
-    # Scene:
-    mesh: wp.uint64,
-    has_mesh: int,
-    collider: wp.uint64,
-    has_collider: int,
-    sphere_center: wp.array[wp.vec3],
-    sphere_radius: wp.array[float],
-    sphere_count: int,
-    plane: wp.array[wp.vec4],
-    plane_count: int,
-    checker: float,
+    # In:
+    scene: Scene,
     camera: Camera,
-    key_dir: wp.vec3,
-    fill_dir: wp.vec3,
-    cloth_front: wp.vec3,
-    cloth_back: wp.vec3,
+    shading: Shading,
     # Out:
     image: wp.array2d[wp.vec3],
 ):
@@ -185,41 +196,26 @@ def render_samples(
     else:
         d = wp.normalize(camera.forward + (camera.right * u + camera.up * v) * camera.tan_half_fov)
 
-    t, kind, index, n, front = first_hit(
-        mesh, has_mesh, collider, has_collider, sphere_center, sphere_radius, sphere_count, plane, plane_count, o, d, 1
-    )
+    t, kind, index, n, front = first_hit(scene, o, d, 1)
     # Sky: a vertical gradient.
     color = wp.lerp(wp.vec3(0.93, 0.94, 0.96), wp.vec3(0.62, 0.72, 0.86), wp.clamp(d[1] * 1.5 + 0.3, 0.0, 1.0))
     if kind != KIND_NONE:
         p = o + d * t
         albedo = wp.vec3(0.7, 0.7, 0.72)
         if kind == KIND_CLOTH:
-            albedo = cloth_back
+            albedo = shading.cloth_back
             if front != 0:
-                albedo = cloth_front
+                albedo = shading.cloth_front
         elif kind == KIND_PLANE:
-            albedo = floor_albedo(camera, checker, d, n, p, t)
+            albedo = floor_albedo(camera, shading.checker, d, n, p, t)
         # Key light with a shadow ray (towards the light) against cloth and spheres.
-        to_key = -key_dir
+        to_key = -shading.key_dir
         lit = wp.max(wp.dot(n, to_key), 0.0)
         if lit > 0.0:
-            ts, ks, _i, _n, _f = first_hit(
-                mesh,
-                has_mesh,
-                collider,
-                has_collider,
-                sphere_center,
-                sphere_radius,
-                sphere_count,
-                plane,
-                plane_count,
-                p + n * 1.0e-4,
-                to_key,
-                0,
-            )
+            _t, ks, _i, _n, _f = first_hit(scene, p + n * 1.0e-4, to_key, 0)
             if ks != KIND_NONE:
                 lit = 0.0
-        fill = wp.max(wp.dot(n, -fill_dir), 0.0)
+        fill = wp.max(wp.dot(n, -shading.fill_dir), 0.0)
         light = 0.22 + 0.78 * lit + 0.3 * fill
         color = wp.cw_mul(albedo, wp.vec3(light, light, light))
     image[y, x] = color
