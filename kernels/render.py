@@ -177,14 +177,8 @@ def floor_albedo(camera: Camera, checker: float, d: wp.vec3, n: wp.vec3, p: wp.v
 
 
 @wp.kernel(grid_stride=False)
-def render_samples(
-    # In:
-    scene: Scene,
-    camera: Camera,
-    shading: Shading,
-    # Out:
-    image: wp.array2d[wp.vec3],
-):
+def render_samples(scene: Scene, camera: Camera, shading: Shading, image: wp.array2d[wp.vec3]):
+    """Colours ``image`` (one sample a thread) from the rays of ``camera`` into ``scene``."""
     y, x = wp.tid()
     # Pixel centre in [-1, 1], y up.
     u = (2.0 * (float(x) + 0.5) / float(camera.width) - 1.0) * float(camera.width) / float(camera.height)
