@@ -16,7 +16,8 @@ import numpy as np
 import warp as wp
 
 from .kernels import self_collide, self_detect
-from .kernels.self_collide import ContactLists, Topology
+from .kernels.self_collide import ContactLists, PairList, Topology
+from .kernels.self_detect import Query
 
 GAMMA = 0.4
 """Fraction of its distance to the nearest primitive a vertex may move in one substep (VBD uses 0.4; < 0.5)."""
@@ -58,27 +59,27 @@ def _grid_dim(points: int) -> int:
     return max(8, min(128, math.ceil((2 * points) ** (1 / 3))))
 
 
+def pair_list(device, rows: int, cap: int) -> PairList:
+    """Empty lists of ``cap`` pairs for ``rows`` primitives (one row where there are none)."""
+    rows = max(rows, 1)
+    p = PairList()
+    p.count = wp.zeros(rows, dtype=int, device=device)
+    p.other = wp.zeros((rows, cap), dtype=int, device=device)
+    p.dist = wp.zeros((rows, cap), dtype=float, device=device)
+    return p
+
+
 def contact_lists(device, n: int, e: int, cap: int, worlds: int) -> ContactLists:
     """The lists and bounds of ``n`` vertices and ``e`` edges in ``worlds`` copies, ``cap`` pairs a list (one-element
     arrays where a count is zero)."""
     d = device
-    n = max(n, 1)
     c = ContactLists()
-    c.vt_count = wp.zeros(n, dtype=int, device=d)
-    c.vt_tri = wp.zeros((n, cap), dtype=int, device=d)
-    c.vt_dist = wp.zeros((n, cap), dtype=float, device=d)
-    c.ee_count = wp.zeros(max(e, 1), dtype=int, device=d)
-    c.ee_edge = wp.zeros((max(e, 1), cap), dtype=int, device=d)
-    c.ee_dist = wp.zeros((max(e, 1), cap), dtype=float, device=d)
+    c.vt = pair_list(d, n, cap)
+    c.ee = pair_list(d, e, cap)
+    n = max(n, 1)
     c.far = wp.zeros(n, dtype=float, device=d)
-    c.near = wp.full(n, self_collide.FAR, dtype=float, device=d)
     c.q_det = wp.zeros(n, dtype=wp.vec3, device=d)
-    c.acc_q = wp.zeros((n, 3), dtype=wp.int64, device=d)
-    c.acc_dq = wp.zeros((n, 3), dtype=wp.int64, device=d)
-    c.acc_n = wp.zeros(n, dtype=int, device=d)
-    c.lmax = wp.zeros(1, dtype=float, device=d)
     w = max(worlds, 1)
-    c.rd = wp.zeros(w, dtype=float, device=d)
     c.ref_lo = wp.full((w, 3), self_collide.FAR, dtype=float, device=d)
     c.ref_hi = wp.full((w, 3), -self_collide.FAR, dtype=float, device=d)
     c.ref = wp.zeros(w, dtype=wp.vec3, device=d)
@@ -133,6 +134,11 @@ class SelfContactDetection:
         """Edge midpoints [m] at the last detection (the edges' hash grid's points)."""
         self.grid = wp.HashGrid(*[_grid_dim(self.particle_count)] * 3, device=d)
         self.edge_grid = wp.HashGrid(*[_grid_dim(self.edge_count)] * 3, device=d)
+        query = self.query = Query()
+        """What the detection kernels read besides the positions (the grids, each copy's range, the longest edge)."""
+        query.grid, query.edge_grid = self.grid.id, self.edge_grid.id
+        query.rd = wp.zeros(max(worlds, 1), dtype=float, device=d)
+        query.lmax = wp.zeros(1, dtype=float, device=d)
         # Reserved here so that the builds in a captured frame allocate nothing.
         self.grid.reserve(max(self.particle_count, 1), with_groups=True)
         self.edge_grid.reserve(max(self.edge_count, 1), with_groups=True)
@@ -162,16 +168,16 @@ class SelfContactDetection:
         """Lists the pairs of ``state`` within each copy's range, at least ``rd_floor`` [m] and ``motion_factor``
         times the copy's largest displacement over the last substep (``state.particle_dq``; that widening at most
         ``motion_cap`` thicknesses) (capturable: launches and a grid build only)."""
-        d, c, q = self.device, self.lists, state.particle_q
-        c.lmax.zero_()
-        c.rd.zero_()
+        d, c, x, q = self.device, self.lists, self.query, state.particle_q
+        x.lmax.zero_()
+        x.rd.fill_(rd_floor)
         c.ref_det.zero_()
         if self.edge_count:
             wp.launch(
                 self_detect.measure_edges,
                 dim=self.edge_count,
                 inputs=[self.topology, q],
-                outputs=[c.lmax, self.edge_mid],
+                outputs=[x.lmax, self.edge_mid],
                 device=d,
             )
         n = self.particle_count
@@ -179,18 +185,17 @@ class SelfContactDetection:
             self_detect.measure_range,
             dim=n,
             inputs=[control.params, state.particle_dq, RANGE_THICKNESSES, motion_factor, motion_cap],
-            outputs=[c.rd],
+            outputs=[x.rd],
             device=d,
         )
-        wp.launch(self_detect.begin_detection, dim=n, inputs=[control.params, q, rd_floor], outputs=[c], device=d)
+        wp.launch(self_detect.begin_detection, dim=n, inputs=[control.params, q, x], outputs=[c], device=d)
         # Cells of about the query radius at rest: stretched edges make queries visit more cells, never miss one.
         reach = max(self.cell, rd_floor) + self.rest_edge
         self.grid.build(q, reach, groups=self.groups)
-        inputs = [self.topology, self.grid.id, control.params, q, rd_floor, self.capacity]
+        inputs = [self.topology, control.params, q, x]
         wp.launch(self_detect.detect_vertex_triangle, dim=n, inputs=inputs, outputs=[c], device=d)
         if self.edge_count:
             self.edge_grid.build(self.edge_mid, reach, groups=self.edge_groups)
-            inputs[1] = self.edge_grid.id
             wp.launch(self_detect.detect_edge_edge, dim=self.edge_count, inputs=inputs, outputs=[c], device=d)
 
 

@@ -57,6 +57,13 @@ class SelfCollision(StepPass):
         self.friction = float(friction)
         self.iterations = None if iterations is None else int(iterations)
         self._launches: dict = {}
+        n = max(detection.particle_count, 1)
+        acc = self.corrections = self_collide.Corrections()
+        """What the response accumulates and ``finish_contacts`` applies (``kernels.self_collide.Corrections``)."""
+        acc.q = wp.zeros((n, 3), dtype=wp.int64, device=self.device)
+        acc.dq = wp.zeros((n, 3), dtype=wp.int64, device=self.device)
+        acc.n = wp.zeros(n, dtype=int, device=self.device)
+        acc.near = wp.full(n, self_collide.FAR, dtype=float, device=self.device)
 
     @property
     def contacts(self):
@@ -94,8 +101,16 @@ class SelfCollision(StepPass):
                     wp.launch(
                         self_respond.respond_contacts,
                         dim=n + e,
-                        inputs=[det.topology, control.params, state_in.particle_q, n, self.friction],
-                        outputs=[self.contacts, state_out.particle_q, state_out.particle_dq],
+                        inputs=[
+                            det.topology,
+                            control.params,
+                            self.contacts,
+                            state_in.particle_q,
+                            state_out.particle_q,
+                            state_out.particle_dq,
+                            self.friction,
+                        ],
+                        outputs=[self.corrections],
                         device=d,
                         record_cmd=True,
                     )
@@ -105,8 +120,8 @@ class SelfCollision(StepPass):
                     wp.launch(
                         self_collide.finish_contacts,
                         dim=n,
-                        inputs=[control.params, state_in.particle_q, 1.0, GAMMA, clamp],
-                        outputs=[self.contacts, state_out.particle_q, state_out.particle_dq],
+                        inputs=[control.params, self.contacts, state_in.particle_q, 1.0, GAMMA, clamp],
+                        outputs=[self.corrections, state_out.particle_q, state_out.particle_dq],
                         device=d,
                         record_cmd=True,
                     )

@@ -68,35 +68,31 @@ class Topology:
 
 
 @wp.struct
-class ContactLists:
-    """Candidate lists, bounds and correction sums (``cloth_warp.contacts.SelfContactDetection``)."""
+class PairList:
+    """One kind of listed pairs, a row per primitive (VT: a vertex's triangles; EE: an edge's edges of larger index):
+    the nearest ``capacity`` that detection found (``self_detect``), which everything after it reads."""
 
-    vt_count: wp.array[int]
-    """Listed VT pairs per vertex, shape (particle_count,)."""
-    vt_tri: wp.array2d[int]
-    """Their triangles (local), shape (particle_count, capacity)."""
-    vt_dist: wp.array2d[float]
+    count: wp.array[int]
+    """Listed pairs of each row, shape (rows,)."""
+    other: wp.array2d[int]
+    """Their other primitives (local to the copy), shape (rows, capacity)."""
+    dist: wp.array2d[float]
     """Their distances at detection [m] (the list's order key)."""
-    ee_count: wp.array[int]
-    """Listed EE pairs per edge (the other edge's index is larger), shape (edge_count,)."""
-    ee_edge: wp.array2d[int]
-    ee_dist: wp.array2d[float]
+
+
+@wp.struct
+class ContactLists:
+    """What detection found, as the response, the clamp and the implicit solver read it
+    (``cloth_warp.contacts.SelfContactDetection``), and the copies' common motion the bounds are relative to."""
+
+    vt: PairList
+    """VT pairs, a row per vertex, shape (particle_count,)."""
+    ee: PairList
+    """EE pairs, a row per edge, shape (edge_count,)."""
     far: wp.array[float]
     """Least detection-time distance [m] of the unlisted pairs of each vertex, shape (particle_count,)."""
-    near: wp.array[float]
-    """Least substep-start distance [m] of the listed pairs of each vertex (reset each substep)."""
     q_det: wp.array[wp.vec3]
     """Positions at the last detection [m]."""
-    acc_q: wp.array2d[wp.int64]
-    """Position corrections, fixed point, shape (particle_count, 3)."""
-    acc_dq: wp.array2d[wp.int64]
-    """Displacement corrections, fixed point, shape (particle_count, 3)."""
-    acc_n: wp.array[int]
-    """Contacts that corrected each vertex (Jacobi averaging)."""
-    lmax: wp.array[float]
-    """Longest edge at the last detection [m], shape (1,) (all copies: it only widens queries)."""
-    rd: wp.array[float]
-    """Detection range [m] of each copy, shape (world_count,): its thickest particle's times ``range_factor``."""
     ref_lo: wp.array2d[float]
     """Least proposed substep displacement [m] of each copy, per axis, shape (world_count, 3)."""
     ref_hi: wp.array2d[float]
@@ -106,6 +102,21 @@ class ContactLists:
     are relative to."""
     ref_det: wp.array[wp.vec3]
     """Each copy's common motion since the last detection [m]."""
+
+
+@wp.struct
+class Corrections:
+    """What the response (``self_respond``) accumulates over a substep's pass and :func:`finish_contacts` applies,
+    then resets: the self-collision pass's (``cloth_warp/self_collision.py``)."""
+
+    q: wp.array2d[wp.int64]
+    """Position corrections, fixed point, shape (particle_count, 3)."""
+    dq: wp.array2d[wp.int64]
+    """Displacement corrections, fixed point, shape (particle_count, 3)."""
+    n: wp.array[int]
+    """Contacts that corrected each vertex (Jacobi averaging)."""
+    near: wp.array[float]
+    """Least substep-start distance [m] of the listed pairs of each vertex (FAR between substeps)."""
 
 
 @wp.func
@@ -161,14 +172,39 @@ def max4(a: float, b: float, c: float, d: float):
 
 
 @wp.func
+def vt_members(tri: wp.array[wp.vec3i], ppw: int, i: int, t: int):
+    """The members of the VT pair of vertex ``i`` and its copy's triangle ``t`` (local): the vertex, the triangle's."""
+    base = (i // ppw) * ppw
+    tv = tri[t]
+    return wp.vec4i(i, base + tv[0], base + tv[1], base + tv[2])
+
+
+@wp.func
+def ee_members(edge: wp.array[wp.vec2i], epw: int, ppw: int, ge: int, f: int):
+    """The members of the EE pair of edge ``ge`` and its copy's edge ``f`` (local): the first edge's, the second's."""
+    w = ge // epw
+    base = w * ppw
+    ev = edge[ge - w * epw]
+    fv = edge[f]
+    return wp.vec4i(base + ev[0], base + ev[1], base + fv[0], base + fv[1])
+
+
+@wp.func
+def lower_bounds(bound: wp.array[float], idx: wp.vec4i, value: float):
+    """Lowers the bound of each member of ``idx`` to ``value`` (float ``atomic_min``: order independent)."""
+    for k in range(4):
+        wp.atomic_min(bound, idx[k], value)
+
+
+@wp.func
 def fixed_vec(acc: wp.array2d[wp.int64], i: int):
     return wp.vec3(wp.float32(acc[i, 0]), wp.float32(acc[i, 1]), wp.float32(acc[i, 2])) * (1.0 / FIXED_POINT)
 
 
 @wp.kernel(grid_stride=False)
 def bound_displacement(params: Params, q_in: wp.array[wp.vec3], q: wp.array[wp.vec3], contacts: ContactLists):
-    """Each copy's least and largest proposed substep displacement per axis (float min and max: exact, so order
-    independent)."""
+    """Each copy's least and largest proposed substep displacement per axis, into ``contacts.ref_lo`` and
+    ``contacts.ref_hi`` (float min and max: exact, so order independent); the rest of ``contacts`` is not read."""
     i = wp.tid()
     w = i // params.particles_per_world
     u = q[i] - q_in[i]
@@ -190,7 +226,8 @@ def common_part(lo: float, hi: float):
 @wp.kernel(grid_stride=False)
 def common_displacement(contacts: ContactLists):
     """Each copy's common proposed displacement, the reference of its bounds this substep: per axis, between zero
-    and every particle's own (zero for a copy with a pin); the bounds are reset."""
+    and every particle's own (zero for a copy with a pin), from ``contacts.ref_lo`` and ``ref_hi`` into
+    ``contacts.ref``; ``ref_lo`` and ``ref_hi`` are reset."""
     w = wp.tid()
     lo = contacts.ref_lo
     hi = contacts.ref_hi
@@ -203,6 +240,8 @@ def common_displacement(contacts: ContactLists):
 
 @wp.kernel(grid_stride=False)
 def advance_reference(contacts: ContactLists):
+    """Adds each copy's common displacement of the substep (``contacts.ref``) to its motion since the detection
+    (``contacts.ref_det``)."""
     w = wp.tid()
     contacts.ref_det[w] = contacts.ref_det[w] + contacts.ref[w]
 
@@ -211,48 +250,49 @@ def advance_reference(contacts: ContactLists):
 def finish_contacts(
     # Control:
     params: Params,
-    # State in:
+    # In:
+    lists: ContactLists,
     q_in: wp.array[wp.vec3],
     # Scalars:
     relax: float,
     gamma: float,
     clamp: int,
-    # Out:
-    contacts: ContactLists,
+    # In and out (the corrections applied, then reset; the proposal corrected):
+    acc: Corrections,
     q: wp.array[wp.vec3],
     dq: wp.array[wp.vec3],
 ):
     """Applies a vertex's averaged corrections (Jacobi), then (``clamp``) limits its substep displacement to
     ``gamma`` times its nearest listed pair and keeps it within ``gamma * far`` of where detection saw it."""
     i = wp.tid()
-    n = contacts.acc_n[i]
+    n = acc.n[i]
     x = q[i]
     v = dq[i]
     if n > 0:
         scale = relax / float(n)
-        x += fixed_vec(contacts.acc_q, i) * scale
-        v += fixed_vec(contacts.acc_dq, i) * scale
+        x += fixed_vec(acc.q, i) * scale
+        v += fixed_vec(acc.dq, i) * scale
         for k in range(3):
-            contacts.acc_q[i, k] = wp.int64(0)
-            contacts.acc_dq[i, k] = wp.int64(0)
-        contacts.acc_n[i] = 0
+            acc.q[i, k] = wp.int64(0)
+            acc.dq[i, k] = wp.int64(0)
+        acc.n[i] = 0
     if clamp != 0:
         # The bounds hold the motion relative to the copy's common motion ``m`` (any motion shared by every
         # member of a pair leaves their distance as it is): a sheet falling or sliding as a whole is not held.
         world = i // params.particles_per_world
-        m = contacts.ref[world]
+        m = lists.ref[world]
         x0 = q_in[i]
         step = x - x0 - m
         s = wp.float32(1.0)
         length = wp.length(step)
-        limit = gamma * contacts.near[i]
-        contacts.near[i] = FAR
+        limit = gamma * acc.near[i]
+        acc.near[i] = FAR
         if length > limit:
             s = limit / length
         # Stay inside the ball of radius gamma * far around the detection position, moved with the common
         # motion since: the larger root s of |c + s step|^2 = ball^2 (c: the start's offset, inside the ball).
-        ball = gamma * contacts.far[i]
-        c = x0 - contacts.q_det[i] - contacts.ref_det[world]
+        ball = gamma * lists.far[i]
+        c = x0 - lists.q_det[i] - lists.ref_det[world]
         if wp.length(c + step * s) > ball:
             qa = wp.dot(step, step)
             qb = wp.dot(c, step)
@@ -294,24 +334,33 @@ class VertexPairs:
 
 
 @wp.func
-def pair_members(topo: Topology, lists: ContactLists, pairs: VertexPairs, pid: int):
-    """``(members, is_vt)`` of pair ``pid``: a VT pair's vertex then its triangle's, an EE pair's two edges."""
+def pair_slot(pairs: VertexPairs, pid: int):
+    """``(row, k, is_vt)`` of pair ``pid``: slot ``k`` of a vertex's VT row or of an edge's EE row ``row``."""
     if pid < pairs.vt_slots:
         i = pid // pairs.capacity
-        k = pid - i * pairs.capacity
-        ppw = topo.particles_per_world
-        base = (i // ppw) * ppw
-        tv = topo.tri[lists.vt_tri[i, k]]
-        return wp.vec4i(i, base + tv[0], base + tv[1], base + tv[2]), 1
+        return i, pid - i * pairs.capacity, 1
     slot = pid - pairs.vt_slots
     ge = slot // pairs.capacity
-    k = slot - ge * pairs.capacity
-    epw = topo.edges_per_world
-    w = ge // epw
-    base = w * topo.particles_per_world
-    ev = topo.edge[ge - w * epw]
-    fv = topo.edge[lists.ee_edge[ge, k]]
-    return wp.vec4i(base + ev[0], base + ev[1], base + fv[0], base + fv[1]), 0
+    return ge, slot - ge * pairs.capacity, 0
+
+
+@wp.func
+def pair_listed(lists: ContactLists, pairs: VertexPairs, pid: int):
+    """Whether slot ``pid`` holds a listed pair."""
+    row, k, is_vt = pair_slot(pairs, pid)
+    if is_vt != 0:
+        return k < lists.vt.count[row]
+    return k < lists.ee.count[row]
+
+
+@wp.func
+def pair_members(topo: Topology, lists: ContactLists, pairs: VertexPairs, pid: int):
+    """``(members, is_vt)`` of pair ``pid``: a VT pair's vertex then its triangle's, an EE pair's two edges."""
+    row, k, is_vt = pair_slot(pairs, pid)
+    ppw = topo.particles_per_world
+    if is_vt != 0:
+        return vt_members(topo.tri, ppw, row, lists.vt.other[row, k]), 1
+    return ee_members(topo.edge, topo.edges_per_world, ppw, row, lists.ee.other[row, k]), 0
 
 
 @wp.func
@@ -327,14 +376,7 @@ def list_vertex_pairs(topo: Topology, lists: ContactLists, particles: int, pairs
     """Thread ``tid``: VT slot ``tid`` (``< particles * capacity``), then EE slots: a listed pair is added to each of
     its members' lists (the order is fixed after, by ``sort_vertex_pairs``)."""
     tid = wp.tid()
-    cap = pairs.capacity
-    listed = int(0)  # noqa: UP018 - a Warp variable the branches change, not a constant
-    if tid < pairs.vt_slots:
-        listed = int(tid - (tid // cap) * cap < lists.vt_count[tid // cap])
-    else:
-        slot = tid - pairs.vt_slots
-        listed = int(slot - (slot // cap) * cap < lists.ee_count[slot // cap])
-    if listed != 0:
+    if pair_listed(lists, pairs, tid):
         idx, _is_vt = pair_members(topo, lists, pairs, tid)
         for m in range(4):
             add_vertex_pair(pairs, idx[m], tid)
@@ -394,17 +436,10 @@ def pair_geometry(topo: Topology, idx: wp.vec4i, is_vt: int, q: wp.array[wp.vec3
 def note_planes(topo: Topology, q_in: wp.array[wp.vec3], pairs: VertexPairs, contacts: ContactLists):
     """Every listed pair's division plane at the positions ``q_in`` of its detection (``VertexPairs.plane``): two
     convex primitives lie on either side of the plane normal to their shortest gap through its midpoint, each at
-    least half the gap from it."""
+    least half the gap from it. Reads ``contacts``' lists and ``pairs``' layout; writes ``pairs.plane`` only."""
     tid = wp.tid()
-    cap = pairs.capacity
-    listed = int(0)  # noqa: UP018 - a Warp variable the branches change, not a constant
-    if tid < pairs.vt_slots:
-        listed = int(tid - (tid // cap) * cap < contacts.vt_count[tid // cap])
-    else:
-        slot = tid - pairs.vt_slots
-        listed = int(slot - (slot // cap) * cap < contacts.ee_count[slot // cap])
     plane = wp.vec4(0.0)
-    if listed != 0:
+    if pair_listed(contacts, pairs, tid):
         idx, is_vt = pair_members(topo, contacts, pairs, tid)
         d, n, w = pair_geometry(topo, idx, is_vt, q_in)
         # Touching at detection: a VT pair's plane is its triangle's, through the vertex (``pair_geometry``'s normal);

@@ -8,7 +8,17 @@ member's motion bound noted for :mod:`self_collide`'s conservative bound.
 import warp as wp
 
 from .params import Params
-from .self_collide import FIXED_POINT, ContactLists, Topology, max4, triangle_barycentric
+from .self_collide import (
+    FIXED_POINT,
+    ContactLists,
+    Corrections,
+    Topology,
+    ee_members,
+    lower_bounds,
+    max4,
+    pair_geometry_of,
+    vt_members,
+)
 
 wp.set_module_options({"enable_backward": False})
 
@@ -22,7 +32,7 @@ def add_fixed(acc: wp.array2d[wp.int64], i: int, x: wp.vec3):
 
 @wp.func
 def respond(
-    contacts: ContactLists,
+    acc: Corrections,
     inv_mass: wp.array[float],
     idx: wp.vec4i,
     c: wp.vec4,
@@ -33,7 +43,8 @@ def respond(
     dq: wp.array[wp.vec3],
 ):
     """One contact's correction: members ``idx`` with signed weights ``c`` (the relative position is
-    ``sum c_k q_k``), normal ``n`` from the substep's start, kept ``h`` apart. Adds each member's share."""
+    ``sum c_k q_k``), normal ``n`` from the substep's start, kept ``h`` apart, at the proposed positions ``q`` and
+    displacements ``dq``. Adds each member's share to ``acc``."""
     rel = wp.vec3(0.0)
     rel_dq = wp.vec3(0.0)
     wsum = wp.float32(0.0)
@@ -60,9 +71,9 @@ def respond(
         wk = inv_mass[idx[k]]
         if wk > 0.0 and c[k] != 0.0:
             share = c[k] * wk / wsum
-            add_fixed(contacts.acc_q, idx[k], x_q * share)
-            add_fixed(contacts.acc_dq, idx[k], x_dq * share)
-            wp.atomic_add(contacts.acc_n, idx[k], 1)
+            add_fixed(acc.q, idx[k], x_q * share)
+            add_fixed(acc.dq, idx[k], x_dq * share)
+            wp.atomic_add(acc.n, idx[k], 1)
 
 
 FLOOR = 0.25
@@ -71,87 +82,10 @@ approaches at most by a factor 1 - GAMMA / 2 a substep): far above float32 round
 
 
 @wp.func
-def note_near(contacts: ContactLists, idx: wp.vec4i, d: float, h: float):
+def note_near(near: wp.array[float], idx: wp.vec4i, d: float, h: float):
     """Bounds the members' motion by the pair's distance ``d`` less the floor: ``gamma (d - FLOOR h)`` keeps
     ``d - FLOOR h`` positive, and it never exceeds ``gamma d``, which keeps the pair from crossing."""
-    bound = wp.max(d - FLOOR * h, 0.25 * d)
-    for k in range(4):
-        wp.atomic_min(contacts.near, idx[k], bound)
-
-
-@wp.func
-def vertex_contacts(
-    topo: Topology,
-    contacts: ContactLists,
-    params: Params,
-    friction: float,
-    i: int,
-    q_in: wp.array[wp.vec3],
-    q: wp.array[wp.vec3],
-    dq: wp.array[wp.vec3],
-):
-    """The listed VT pairs of vertex ``i``: their substep-start distances bound the members' motion; those
-    closer than their thickness are corrected."""
-    ppw = topo.particles_per_world
-    base = (i // ppw) * ppw
-    p0 = q_in[i]
-    for k in range(contacts.vt_count[i]):
-        tv = topo.tri[contacts.vt_tri[i, k]]
-        idx = wp.vec4i(i, base + tv[0], base + tv[1], base + tv[2])
-        a0 = q_in[idx[1]]
-        b0 = q_in[idx[2]]
-        c0 = q_in[idx[3]]
-        bary = triangle_barycentric(p0, a0, b0, c0)
-        gap = p0 - (a0 * bary[0] + b0 * bary[1] + c0 * bary[2])
-        d = wp.length(gap)
-        r = params.radius
-        h = max4(r[idx[0]], r[idx[1]], r[idx[2]], r[idx[3]])
-        note_near(contacts, idx, d, h)
-        n = wp.vec3(0.0)
-        if d > 1.0e-9:
-            n = gap / d
-        else:  # touching at the start: the triangle's normal, on the vertex's side
-            n = wp.normalize(wp.cross(b0 - a0, c0 - a0))
-            if wp.dot(p0 - a0, n) < 0.0:
-                n = -n
-        respond(contacts, params.inv_mass, idx, wp.vec4(1.0, -bary[0], -bary[1], -bary[2]), n, h, friction, q, dq)
-
-
-@wp.func
-def edge_contacts(
-    topo: Topology,
-    contacts: ContactLists,
-    params: Params,
-    friction: float,
-    ge: int,
-    q_in: wp.array[wp.vec3],
-    q: wp.array[wp.vec3],
-    dq: wp.array[wp.vec3],
-):
-    """The listed EE pairs of edge ``ge``, as :func:`vertex_contacts`."""
-    epw = topo.edges_per_world
-    w = ge // epw
-    base = w * topo.particles_per_world
-    ev = topo.edge[ge - w * epw]
-    for k in range(contacts.ee_count[ge]):
-        fv = topo.edge[contacts.ee_edge[ge, k]]
-        idx = wp.vec4i(base + ev[0], base + ev[1], base + fv[0], base + fv[1])
-        a0 = q_in[idx[0]]
-        b0 = q_in[idx[1]]
-        c0 = q_in[idx[2]]
-        d0 = q_in[idx[3]]
-        st = wp.closest_point_edge_edge(a0, b0, c0, d0, 1.0e-12)
-        s = st[0]
-        t = st[1]
-        gap = (a0 + (b0 - a0) * s) - (c0 + (d0 - c0) * t)
-        d = wp.length(gap)
-        r = params.radius
-        h = max4(r[idx[0]], r[idx[1]], r[idx[2]], r[idx[3]])
-        note_near(contacts, idx, d, h)
-        if d <= 1.0e-9:
-            continue  # touching at the start (parallel or crossing edges): the VT pairs around hold them
-        c = wp.vec4(1.0 - s, s, t - 1.0, -t)
-        respond(contacts, params.inv_mass, idx, c, gap / d, h, friction, q, dq)
+    lower_bounds(near, idx, wp.max(d - FLOOR * h, 0.25 * d))
 
 
 @wp.kernel(grid_stride=False)
@@ -160,19 +94,40 @@ def respond_contacts(
     topo: Topology,
     # Control:
     params: Params,
-    # State in:
+    # In (``q``, ``dq``: the proposal, read only):
+    lists: ContactLists,
     q_in: wp.array[wp.vec3],
-    # Scalars:
-    particles: int,
-    friction: float,
-    # Out:
-    contacts: ContactLists,
     q: wp.array[wp.vec3],
     dq: wp.array[wp.vec3],
+    # Scalars:
+    friction: float,
+    # Out (accumulated):
+    acc: Corrections,
 ):
-    """Thread ``tid < particles``: a vertex's VT pairs; after them, an edge's EE pairs."""
+    """Thread ``tid`` below the vertex count: the listed VT pairs of vertex ``tid``; after them, an edge's EE pairs.
+    Their distances at the substep's start ``q_in`` bound the members' motion (``acc.near``); those closer than their
+    thickness are corrected (at the proposal ``q``, ``dq``; into ``acc``)."""
     tid = wp.tid()
+    ppw = topo.particles_per_world
+    particles = lists.vt.count.shape[0]
+    ge = tid - particles
+    count = int(0)  # noqa: UP018 - a Warp variable the branches change, not a constant
     if tid < particles:
-        vertex_contacts(topo, contacts, params, friction, tid, q_in, q, dq)
+        count = lists.vt.count[tid]
     else:
-        edge_contacts(topo, contacts, params, friction, tid - particles, q_in, q, dq)
+        count = lists.ee.count[ge]
+    r = params.radius
+    for k in range(count):
+        idx = wp.vec4i(0)
+        is_vt = int(0)  # noqa: UP018
+        if tid < particles:
+            idx = vt_members(topo.tri, ppw, tid, lists.vt.other[tid, k])
+            is_vt = 1
+        else:
+            idx = ee_members(topo.edge, topo.edges_per_world, ppw, ge, lists.ee.other[ge, k])
+        d, n, c = pair_geometry_of(q_in[idx[0]], q_in[idx[1]], q_in[idx[2]], q_in[idx[3]], is_vt)
+        h = max4(r[idx[0]], r[idx[1]], r[idx[2]], r[idx[3]])
+        note_near(acc.near, idx, d, h)
+        # An EE pair touching at the start (parallel or crossing edges) has no normal: the VT pairs around hold it.
+        if is_vt != 0 or d > 1.0e-9:
+            respond(acc, params.inv_mass, idx, c, n, h, friction, q, dq)
