@@ -26,11 +26,14 @@ of the motion lets it come to rest. Copies stop independently (a copy's result n
 extrapolation without gravity, ``x_n + decay dq_n``: a cloth at rest starts at its solution (the inertial target
 ``y`` would start every step a ``g h^2`` sag away from it, which the sweeps of a stiff cloth never fully undo).
 
-Every stage is a ``@wp.func`` over one item (a vertex, a copy, an edge), launched one item a thread on CUDA and
-looped over in one thread on the CPU device (``kernels/implicit_serial.py``): the same
-functions in the same order, so the two give the same bits. Gathers only: deterministic, and every launch can be
-captured in a CUDA graph (the loop is a conditional node, ``wp.capture_while``).
+Every stage is a ``@wp.func`` over one item (a vertex, a copy, an edge), and the tables ``BEGIN``, ``ITERATION``
+and ``END`` at the end of this file are the one statement of their order: the solver launches them one item a
+thread (CUDA), and ``kernels/implicit_serial.py`` generates the CPU device's one-thread substeps and frames from the
+same tables, so the two give the same bits. Gathers only: deterministic, and every launch can be captured in a CUDA
+graph (the loop is a conditional node, ``wp.capture_while``).
 """
+
+from typing import Any, NamedTuple
 
 import warp as wp
 
@@ -80,6 +83,8 @@ class Colors:
 
     offsets: wp.array[int]
     vertex: wp.array[int]
+    items: wp.array[int]
+    """Items of colour ``c``'s sweep stage: its vertices in every world, ``(offsets[c + 1] - offsets[c]) * worlds``."""
 
 
 @wp.struct
@@ -110,6 +115,63 @@ class Solve:
     max_sweeps: int
 
 
+SIZES = 5
+Sizes = wp.types.vector(length=SIZES, dtype=int)
+"""The item counts of a substep's stages (:class:`Substep` ``sizes``), by name:"""
+SPAN = 0
+"""A substep's start: every particle, world and multiplier (the largest of their counts)."""
+PARTICLES = 1
+WORLDS = 2
+LIMIT_ITEMS = 3
+"""The limited edges of every world, then every particle (its tethers); 0 without strain bounds."""
+ONE = 4
+COLOR = -1
+"""A sweep stage: once a colour, over the colour's vertices in every world (``Colors.items``)."""
+
+
+@wp.struct
+class Sweeps:
+    """What every stage of the solve reads of the model, and the state it keeps across sweeps: the springs, the
+    bending operator, the strain bounds (their multipliers updated between sweeps), the colours, the self-contact
+    pairs, the wind's terms of the substep (written at its start), the per-copy iteration."""
+
+    adjacency: Adjacency
+    bending: Bending
+    limits: Limits
+    colors: Colors
+    sc: SelfContacts
+    air: Air
+    solve: Solve
+
+
+@wp.struct
+class ControlIn:
+    """The control's live values as the stages read them (``cloth_warp.control.Control``)."""
+
+    params: Params
+    colliders: Colliders
+    handles: Handles
+    forces: Forces
+
+
+@wp.struct
+class Substep:
+    """The substep the stages work on: its start ``x_n`` and last displacement ``dq_n`` (read), its inertial target
+    ``y`` (written by its first stage, read by the sweeps), the iterate ``x`` (the first guess written by the first
+    stage, swept, projected by the last), the displacement ``dq_out`` (written by the last stage), its length ``dt``
+    and end ``alpha`` (a fraction of the frame of length ``frame_dt``), and the item counts of its stages."""
+
+    x_n: wp.array[wp.vec3]
+    dq_n: wp.array[wp.vec3]
+    y: wp.array[wp.vec3]
+    x: wp.array[wp.vec3]
+    dq_out: wp.array[wp.vec3]
+    dt: float
+    alpha: float
+    frame_dt: float
+    sizes: Sizes
+
+
 @wp.func
 def inertial_target(params: Params, q: wp.vec3, dq: wp.vec3, i: int, dt: float):
     """``(y, x0)`` of particle ``i``: the inertial target ``x_n + decay dq_n + g h^2`` and the first guess
@@ -128,33 +190,36 @@ def inertial_target(params: Params, q: wp.vec3, dq: wp.vec3, i: int, dt: float):
 
 
 @wp.func
-def begin_vertex(params: Params, colliders: Colliders, handles: Handles, forces: Forces, air: Air,
-                 q_in: wp.array[wp.vec3], dq_in: wp.array[wp.vec3], dt: float, alpha: float, frame_dt: float, i: int,
-                 y: wp.array[wp.vec3], x: wp.array[wp.vec3]):  # fmt: skip
+def begin_vertex(air: Air, c: ControlIn, s: Substep, i: int):
     """The inertial target and the first guess, which a collider's barrier must see outside the thickness: an
     extrapolation into a collider starts half way into its contact band (from inside, no step the sweeps try gets
     out, and the step's end would pull it out through its neighbours). A held particle (a handle's) is at its target
     at the substep's end from the start, which the sweeps never move; the wind's terms of the substep (lagged at its
     start: the previous substep's velocities, of the same length)."""
+    params = c.params
+    colliders = c.colliders
+    q_in = s.x_n
+    dq_in = s.dq_n
+    dt = s.dt
     yi, x0 = inertial_target(params, q_in[i], dq_in[i], i, dt)
     ppw = params.particles_per_world
     world = i // ppw
     if params.inv_mass[i] == 0.0:
-        held, target = handle_target(handles, i - world * ppw, world, alpha)
+        held, target = handle_target(c.handles, i - world * ppw, world, s.alpha)
         if held != 0:
             yi = target
             x0 = target
     else:
         if collider_count(colliders, world) > 0:
             r = params.radius[i]
-            x0 = project_out_particle(colliders, i, x0, r + 0.5 * contact_band(r), world, alpha)
+            x0 = project_out_particle(colliders, i, x0, r + 0.5 * contact_band(r), world, s.alpha)
         if air.enabled != 0:
-            t = forces.time[0] + alpha * frame_dt - dt
-            c, b = aero_vertex_drag(forces, world, i - world * ppw, world * ppw, q_in, dq_in, 1.0 / dt, t)
-            air.c[i] = c
+            t = c.forces.time[0] + s.alpha * s.frame_dt - dt
+            ca, b = aero_vertex_drag(c.forces, world, i - world * ppw, world * ppw, q_in, dq_in, 1.0 / dt, t)
+            air.c[i] = ca
             air.b[i] = b
-    y[i] = yi
-    x[i] = x0
+    s.y[i] = yi
+    s.x[i] = x0
     return 0
 
 
@@ -169,26 +234,16 @@ def begin_world(solve: Solve, world: int):
 
 
 @wp.func
-def vbd_vertex(
-    adjacency: Adjacency,
-    bending: Bending,
-    limits: Limits,
-    sc: SelfContacts,
-    air: Air,
-    params: Params,
-    colliders: Colliders,
-    solve: Solve,
-    x_n: wp.array[wp.vec3],
-    y: wp.array[wp.vec3],
-    alpha: float,
-    frame_dt: float,
-    dt: float,
-    x: wp.array[wp.vec3],
-    world: int,
-    local: int,
-):
+def vbd_vertex(adjacency: Adjacency, bending: Bending, limits: Limits, sc: SelfContacts, air: Air, params: Params,
+               colliders: Colliders, solve: Solve, s: Substep, world: int, local: int):  # fmt: skip
     """One block-Newton step of vertex ``local`` of ``world`` with a backtracking line search on its energy, written
-    into ``x``; the Newton step's size over the vertex's spacing goes into the world's residual."""
+    into the iterate; the Newton step's size over the vertex's spacing goes into the world's residual. (The hot
+    path: its structs come one by one, as the energy's functions take them, since Warp copies a struct at each field
+    access of a struct holding it.)"""
+    x_n = s.x_n
+    x = s.x
+    dt = s.dt
+    alpha = s.alpha
     if solve.active[world] == 0:
         return 0
     i = world * params.particles_per_world + local
@@ -197,8 +252,9 @@ def vbd_vertex(
         return 0
     m_h2 = 1.0 / (w * dt * dt)
     g, hess, g_q, h_q, touching, load = vertex_system(
-        adjacency, bending, limits, sc, air, params, colliders, x_n, y, alpha, frame_dt, dt, x, world, local, m_h2
-    )
+        adjacency, bending, limits, sc, air, params, colliders, x_n, s.y, alpha, s.frame_dt, dt, x, world, local,
+        m_h2,
+    )  # fmt: skip
     solve.load[i] = load
     newton = -(wp.inverse(hess) * g)
     xi = x[i]
@@ -216,7 +272,7 @@ def vbd_vertex(
             if slope < 0.0:
                 change = wp.dot(g_q, step) + 0.5 * h_q * wp.dot(step, step)
                 change += local_change(adjacency, limits, sc, air, params, colliders, x_n, x, alpha,
-                                       frame_dt, dt, world, local, m_h2, step, load)  # fmt: skip
+                                       s.frame_dt, dt, world, local, m_h2, step, load)  # fmt: skip
                 if change <= ARMIJO * slope:
                     moved = 1
             if moved == 0:
@@ -242,38 +298,6 @@ def feasible_step(colliders: Colliders, sc: SelfContacts, params: Params, x_n: w
     if sc.enabled != 0:
         step = planar_bounded(sc.topo, sc.lists, sc.pairs, params, sc.gamma, i, xi + step) - xi
     return step
-
-
-@wp.kernel
-def vbd_color(
-    # Model:
-    adjacency: Adjacency,
-    bending: Bending,
-    limits: Limits,
-    colors: Colors,
-    color: int,
-    sc: SelfContacts,
-    air: Air,
-    # Control:
-    params: Params,
-    colliders: Colliders,
-    # State in:
-    solve: Solve,
-    x_n: wp.array[wp.vec3],
-    y: wp.array[wp.vec3],
-    alpha: float,
-    frame_dt: float,
-    dt: float,
-    # In/out:
-    x: wp.array[wp.vec3],
-):
-    """One block-Newton step of every vertex of ``color`` in every world still sweeping."""
-    tid = wp.tid()
-    start = colors.offsets[color]
-    count = colors.offsets[color + 1] - start
-    world = tid // count
-    vbd_vertex(adjacency, bending, limits, sc, air, params, colliders, solve, x_n, y, alpha, frame_dt, dt, x, world,
-               colors.vertex[start + tid - world * count])  # fmt: skip
 
 
 @wp.func
@@ -327,26 +351,6 @@ def update_tethers(limits: Limits, params: Params, solve: Solve, x: wp.array[wp.
     return 0
 
 
-@wp.kernel
-def update_limits(
-    # Model:
-    limits: Limits,
-    # Control:
-    params: Params,
-    # State in:
-    solve: Solve,
-    x: wp.array[wp.vec3],
-    dt: float,
-    edges: int,
-):
-    """Threads ``tid < edges``: a limited edge's multiplier; after them, a particle's tethers."""
-    tid = wp.tid()
-    if tid < edges:
-        update_edge(limits, params, solve, x, dt, tid)
-    else:
-        update_tethers(limits, params, solve, x, dt, tid - edges)
-
-
 @wp.func
 def reset_multipliers(limits: Limits, tid: int):
     if tid < limits.edge_lambda.shape[0]:
@@ -393,16 +397,19 @@ def finish_check(solve: Solve):
 
 
 @wp.func
-def end_vertex(params: Params, colliders: Colliders, handles: Handles, x_n: wp.array[wp.vec3],
-               dq_in: wp.array[wp.vec3], alpha: float, frame_dt: float, dt: float, i: int, x: wp.array[wp.vec3],
-               dq_out: wp.array[wp.vec3]):  # fmt: skip
+def end_vertex(c: ControlIn, s: Substep, i: int):
     """The step's displacement ``x - x_n``; restitution for a collider the vertex came in against; the position
     projected out of the colliders (the barrier leaves it up to a micrometre inside), which the displacement does
     not see. A pinned particle stays; a held one is at its target, its move the displacement."""
-    xn = x_n[i]
+    params = c.params
+    colliders = c.colliders
+    alpha = s.alpha
+    x = s.x
+    dq_out = s.dq_out
+    xn = s.x_n[i]
     world = i // params.particles_per_world
     if params.inv_mass[i] == 0.0:
-        q, dq = hold_particle(handles, i - world * params.particles_per_world, world, xn, alpha)
+        q, dq = hold_particle(c.handles, i - world * params.particles_per_world, world, xn, alpha)
         x[i] = q
         dq_out[i] = dq
         return 0
@@ -412,9 +419,9 @@ def end_vertex(params: Params, colliders: Colliders, handles: Handles, x_n: wp.a
     if count > 0:
         r = params.radius[i]
         for k in range(count):
-            d, n, v, _mu, e = query_collider(colliders, world, k, i, q, r, alpha, frame_dt)
+            d, n, v, _mu, e = query_collider(colliders, world, k, i, q, r, alpha, s.frame_dt)
             if e > 0.0 and d < contact_band(r):
-                dq = bounce(dq, dq_in[i], v * dt, n, e)
+                dq = bounce(dq, s.dq_n[i], v * s.dt, n, e)
         q = project_out_particle(colliders, i, q, r, world, alpha)
     x[i] = q
     dq_out[i] = dq
@@ -433,48 +440,19 @@ def bounce(dq: wp.vec3, dq_in: wp.vec3, collider_dq: wp.vec3, n: wp.vec3, restit
 
 
 @wp.func
-def begin_step_item(params: Params, colliders: Colliders, handles: Handles, forces: Forces, air: Air,
-                    q_in: wp.array[wp.vec3], dq_in: wp.array[wp.vec3], dt: float, alpha: float, frame_dt: float,
-                    worlds: int, solve: Solve, limits: Limits, y: wp.array[wp.vec3], x: wp.array[wp.vec3],
-                    tid: int):  # fmt: skip
+def begin_step_item(m: Sweeps, c: ControlIn, s: Substep, tid: int):
     """Item ``tid`` of a substep's start: a particle's inertial target and first guess, a world's loop, a
     multiplier, the loop's condition."""
-    if tid < q_in.shape[0]:
-        begin_vertex(params, colliders, handles, forces, air, q_in, dq_in, dt, alpha, frame_dt, tid, y, x)
+    if tid < s.sizes[PARTICLES]:
+        begin_vertex(m.air, c, s, tid)
+    worlds = s.sizes[WORLDS]
     if tid < worlds:
-        begin_world(solve, tid)
+        begin_world(m.solve, tid)
     if tid == 0:
-        solve.remaining[0] = worlds
-        solve.remaining[1] = 0
-    reset_multipliers(limits, tid)
+        m.solve.remaining[0] = worlds
+        m.solve.remaining[1] = 0
+    reset_multipliers(m.limits, tid)
     return 0
-
-
-@wp.kernel
-def begin_step(
-    # Control:
-    params: Params,
-    colliders: Colliders,
-    handles: Handles,
-    forces: Forces,
-    # State in:
-    q_in: wp.array[wp.vec3],
-    dq_in: wp.array[wp.vec3],
-    dt: float,
-    alpha: float,
-    frame_dt: float,
-    worlds: int,
-    # Out:
-    air: Air,
-    solve: Solve,
-    limits: Limits,
-    y_out: wp.array[wp.vec3],
-    x_out: wp.array[wp.vec3],
-):
-    """The inertial target and first guess of a particle; thread ``tid < worlds`` also resets its world's loop, and
-    every thread a multiplier (the launch covers them: see ``ImplicitSolver``)."""
-    begin_step_item(params, colliders, handles, forces, air, q_in, dq_in, dt, alpha, frame_dt, worlds, solve, limits,
-                    y_out, x_out, wp.tid())  # fmt: skip
 
 
 @wp.kernel
@@ -492,30 +470,111 @@ def round_motion(q_det: wp.array[wp.vec3], x: wp.array[wp.vec3], motion: wp.arra
     motion[i] = x[i] - q_det[i]
 
 
-@wp.kernel
-def check_worlds(solve: Solve):
-    check_world(solve, wp.tid())
+# ---------------------------------------------------------------------------------------------------------------
+# The stages of a substep: each a function of one item, ``stage(m, c, s, color, item)``. The tables below are the
+# one statement of their order: ``ImplicitSolver`` launches them (a kernel a stage, every item a thread; the
+# iteration inside ``wp.capture_while``), and ``kernels/implicit_serial.py`` generates the CPU device's one-thread
+# substeps and frames from the same tables (a loop over the items of each stage in turn). Items of one stage are
+# independent (a colour's vertices share no term), so the two give the same bits.
+
+
+@wp.func
+def begin_stage(m: Sweeps, c: ControlIn, s: Substep, color: int, item: int):
+    return begin_step_item(m, c, s, item)
+
+
+@wp.func
+def sweep_stage(m: Sweeps, c: ControlIn, s: Substep, color: int, item: int):
+    """Item ``item`` of colour ``color``'s sweep: one vertex of the colour in one world."""
+    start = m.colors.offsets[color]
+    count = m.colors.offsets[color + 1] - start
+    world = item // count
+    return vbd_vertex(m.adjacency, m.bending, m.limits, m.sc, m.air, c.params, c.colliders, m.solve, s, world,
+                      m.colors.vertex[start + item - world * count])  # fmt: skip
+
+
+@wp.func
+def limits_stage(m: Sweeps, c: ControlIn, s: Substep, color: int, item: int):
+    """Items ``< edges``: a limited edge's multiplier (every world's edges); after them, a particle's tethers."""
+    edges = m.limits.edges_per_world * s.sizes[WORLDS]
+    if item < edges:
+        update_edge(m.limits, c.params, m.solve, s.x, s.dt, item)
+    else:
+        update_tethers(m.limits, c.params, m.solve, s.x, s.dt, item - edges)
+    return 0
+
+
+@wp.func
+def check_stage(m: Sweeps, c: ControlIn, s: Substep, color: int, item: int):
+    return check_world(m.solve, item)
+
+
+@wp.func
+def finish_stage(m: Sweeps, c: ControlIn, s: Substep, color: int, item: int):
+    return finish_check(m.solve)
+
+
+@wp.func
+def end_stage(m: Sweeps, c: ControlIn, s: Substep, color: int, item: int):
+    return end_vertex(c, s, item)
+
+
+# The launched form of each stage (CUDA, and the CPU tests that compare the two forms).
 
 
 @wp.kernel
-def finish_checks(solve: Solve):
-    finish_check(solve)
+def begin_step(m: Sweeps, c: ControlIn, s: Substep):
+    begin_stage(m, c, s, 0, wp.tid())
 
 
 @wp.kernel
-def end_step(
-    # Control:
-    params: Params,
-    colliders: Colliders,
-    handles: Handles,
-    # State in:
-    x_n: wp.array[wp.vec3],
-    dq_in: wp.array[wp.vec3],
-    alpha: float,
-    frame_dt: float,
-    dt: float,
-    # In/out: the solved positions in, projected out of the colliders; the displacement out.
-    x: wp.array[wp.vec3],
-    dq_out: wp.array[wp.vec3],
-):
-    end_vertex(params, colliders, handles, x_n, dq_in, alpha, frame_dt, dt, wp.tid(), x, dq_out)
+def vbd_color(m: Sweeps, c: ControlIn, s: Substep, color: int):
+    sweep_stage(m, c, s, color, wp.tid())
+
+
+@wp.kernel
+def update_limits(m: Sweeps, c: ControlIn, s: Substep):
+    limits_stage(m, c, s, 0, wp.tid())
+
+
+@wp.kernel
+def check_worlds(m: Sweeps, c: ControlIn, s: Substep):
+    check_stage(m, c, s, 0, wp.tid())
+
+
+@wp.kernel
+def finish_checks(m: Sweeps, c: ControlIn, s: Substep):
+    finish_stage(m, c, s, 0, wp.tid())
+
+
+@wp.kernel
+def end_step(m: Sweeps, c: ControlIn, s: Substep):
+    end_stage(m, c, s, 0, wp.tid())
+
+
+class Stage(NamedTuple):
+    """One stage of a substep: its function of one item, its launched kernel, and its item count (an index of
+    ``Substep.sizes``, or ``COLOR``: once a colour)."""
+
+    func: Any
+    kernel: Any
+    size: int
+
+
+CORRECTION = Stage(None, None, ONE)
+"""The coarse correction after the sweeps: ``Multigrid.correction``'s launches, ``correction_serial`` in one thread
+(``kernels/multigrid.py``)."""
+
+BEGIN = (Stage(begin_stage, begin_step, SPAN),)
+"""A substep's start: the inertial target and first guess, the copies' loops, the multipliers reset."""
+ITERATION = (
+    *(Stage(sweep_stage, vbd_color, COLOR),) * SWEEPS_PER_ITERATION,
+    CORRECTION,
+    Stage(limits_stage, update_limits, LIMIT_ITEMS),
+    Stage(check_stage, check_worlds, WORLDS),
+    Stage(finish_stage, finish_checks, ONE),
+)
+"""One iteration, repeated while a copy sweeps: ``SWEEPS_PER_ITERATION`` sweeps (the colours in turn), the coarse
+correction, the multipliers' update, the copies' check and the loop's condition."""
+END = (Stage(end_stage, end_step, PARTICLES),)
+"""A substep's end: the displacement, restitution, the projection out of the colliders."""

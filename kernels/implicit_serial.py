@@ -1,5 +1,6 @@
-"""The implicit solver's substeps and frames in one thread, for Warp's CPU device (``kernels/implicit.py``'s stages
-looped over in the order of their launches: the same functions, so the same bits).
+"""The implicit solver's substeps and frames in one thread, for Warp's CPU device: generated from the stage tables of
+``kernels/implicit.py`` (``BEGIN``, ``ITERATION``, ``END``), each stage a loop over its items in the order of the
+launched form's threads, so the two forms are one statement of the algorithm and give the same bits.
 
 A module of its own: a kernel that inlines a whole frame (sweeps, the multigrid V-cycle, the multipliers, the
 checks) is large, and a module is compiled whole for each device it is loaded on, so on CUDA these are never built.
@@ -7,25 +8,8 @@ checks) is large, and a module is compiled whole for each device it is loaded on
 
 import warp as wp
 
-from .collide import Colliders
-from .energy import Air, Limits, SelfContacts
-from .forces import Forces
-from .handles import Handles
-from .implicit import (
-    SWEEPS_PER_ITERATION,
-    Colors,
-    Solve,
-    begin_step_item,
-    check_world,
-    end_vertex,
-    finish_check,
-    update_edge,
-    update_tethers,
-    vbd_vertex,
-)
+from .implicit import BEGIN, COLOR, CORRECTION, END, ITERATION, ControlIn, Substep, Sweeps
 from .multigrid import Hierarchy, correction_serial
-from .params import Params
-from .springs import Adjacency, Bending
 
 # Only the CPU builds this module, so Warp's default unrolling stays (the CUDA modules keep their loops: see
 # kernels/implicit.py); unrolled, the CPU frame ran about 20% faster at 32^2 (7.4 against 9.1 ms a sweep).
@@ -36,146 +20,84 @@ CPU_ONLY = True
 
 
 @wp.func
-def serial_substep(
-    adjacency: Adjacency,
-    bending: Bending,
-    limits: Limits,
-    colors: Colors,
-    hierarchy: Hierarchy,
-    sc: SelfContacts,
-    air: Air,
-    params: Params,
-    colliders: Colliders,
-    handles: Handles,
-    forces: Forces,
-    solve: Solve,
-    alpha: float,
-    frame_dt: float,
-    dt: float,
-    begin: int,
-    rounds: int,
-    end: int,
-    q_in: wp.array[wp.vec3],
-    dq_in: wp.array[wp.vec3],
-    y: wp.array[wp.vec3],
-    q_out: wp.array[wp.vec3],
-    dq_out: wp.array[wp.vec3],
-):
-    """A substep, or part of one, in one thread: the launches of the parallel form (``begin_step`` with ``begin``;
-    iterations of ``SWEEPS_PER_ITERATION`` sweeps of ``vbd_color``, then a coarse correction, ``update_limits`` (the
-    multipliers, and the bounds' violation at the iteration's end), ``check_worlds`` and ``finish_checks``, while a
-    world sweeps, at most ``rounds`` of them unless it is 0, none if it is negative; ``end_step`` with ``end``) as
-    loops over the same functions in the same order; vertices of one colour are independent, so the bits are the
-    same."""
-    n = q_in.shape[0]
-    worlds = n // params.particles_per_world
+def correction_stage(m: Sweeps, c: ControlIn, s: Substep, h: Hierarchy):
+    """The coarse correction in one thread (``correction_serial``), where the cloth has one."""
+    if h.levels > 1 or h.translation != 0:
+        correction_serial(h, m.adjacency, m.bending, m.limits, m.sc, m.air, c.params, c.colliders, m.solve.active,
+                          m.solve.sweeps, m.solve.spacing, m.solve.residual, s.x_n, s.y, s.alpha, s.frame_dt, s.dt,
+                          s.x)  # fmt: skip
+    return 0
+
+
+def serial_stages(stages: tuple, name: str, k: int = 0):
+    """A ``@wp.func (m, c, s, h)`` that runs ``stages[k:]`` in turn, each over its items in one thread: the loop a
+    launch of the stage would be, its threads in order (a sweep stage: each colour in turn)."""
+    if k == len(stages):
+
+        def none(m: Sweeps, c: ControlIn, s: Substep, h: Hierarchy):
+            return 0
+
+        return wp.func(none, name=f"{name}_end")
+    stage, rest = stages[k], serial_stages(stages, name, k + 1)
+    if stage is CORRECTION:
+
+        def run(m: Sweeps, c: ControlIn, s: Substep, h: Hierarchy):
+            correction_stage(m, c, s, h)
+            return wp.static(rest)(m, c, s, h)
+
+    elif stage.size == COLOR:
+
+        def run(m: Sweeps, c: ControlIn, s: Substep, h: Hierarchy):
+            for color in range(m.colors.offsets.shape[0] - 1):
+                for item in range(m.colors.items[color]):
+                    wp.static(stage.func)(m, c, s, color, item)
+            return wp.static(rest)(m, c, s, h)
+
+    else:
+
+        def run(m: Sweeps, c: ControlIn, s: Substep, h: Hierarchy):
+            for item in range(s.sizes[wp.static(stage.size)]):
+                wp.static(stage.func)(m, c, s, 0, item)
+            return wp.static(rest)(m, c, s, h)
+
+    return wp.func(run, name=f"{name}_{k}")
+
+
+run_begin = serial_stages(BEGIN, "serial_begin")
+run_iteration = serial_stages(ITERATION, "serial_iteration")
+run_end = serial_stages(END, "serial_end")
+
+
+@wp.func
+def serial_substep(m: Sweeps, c: ControlIn, s: Substep, h: Hierarchy, begin: int, rounds: int, end: int):
+    """A substep, or part of one, in one thread: ``BEGIN`` with ``begin``; ``ITERATION`` while a copy sweeps, at most
+    ``rounds`` of them unless it is 0, none if it is negative; ``END`` with ``end``."""
     if begin != 0:
-        span = wp.max(n, wp.max(limits.edge_lambda.shape[0], limits.tether_lambda.shape[0]))
-        for i in range(span):
-            begin_step_item(params, colliders, handles, forces, air, q_in, dq_in, dt, alpha, frame_dt, worlds, solve,
-                            limits, y, q_out, i)  # fmt: skip
+        run_begin(m, c, s, h)
     done = int(0)  # noqa: UP018 - a Warp variable the loop changes, not a constant
-    while solve.remaining[0] > 0 and rounds >= 0 and (rounds == 0 or done < rounds):
+    while m.solve.remaining[0] > 0 and rounds >= 0 and (rounds == 0 or done < rounds):
         done += 1
-        for _s in range(SWEEPS_PER_ITERATION):
-            for c in range(colors.offsets.shape[0] - 1):
-                for world in range(worlds):
-                    for v in range(colors.offsets[c], colors.offsets[c + 1]):
-                        vbd_vertex(adjacency, bending, limits, sc, air, params, colliders, solve, q_in, y,
-                                   alpha, frame_dt, dt, q_out, world, colors.vertex[v])  # fmt: skip
-        if hierarchy.levels > 1 or hierarchy.translation != 0:
-            correction_serial(hierarchy, adjacency, bending, limits, sc, air, params, colliders, solve.active,
-                              solve.sweeps, solve.spacing, solve.residual, q_in, y, alpha, frame_dt, dt,
-                              q_out)  # fmt: skip
-        if limits.edges_per_world + limits.tethers_per_world > 0:
-            edges = limits.edges_per_world * worlds
-            for t in range(edges + n):
-                if t < edges:
-                    update_edge(limits, params, solve, q_out, dt, t)
-                else:
-                    update_tethers(limits, params, solve, q_out, dt, t - edges)
-        for world in range(worlds):
-            check_world(solve, world)
-        finish_check(solve)
+        run_iteration(m, c, s, h)
     if end != 0:
-        for i in range(n):
-            end_vertex(params, colliders, handles, q_in, dq_in, alpha, frame_dt, dt, i, q_out, dq_out)
+        run_end(m, c, s, h)
     return 0
 
 
 @wp.kernel
-def implicit_substep_serial(
-    # Model:
-    adjacency: Adjacency,
-    bending: Bending,
-    limits: Limits,
-    colors: Colors,
-    hierarchy: Hierarchy,
-    sc: SelfContacts,
-    air: Air,
-    # Control:
-    params: Params,
-    colliders: Colliders,
-    handles: Handles,
-    forces: Forces,
-    # Scratch:
-    solve: Solve,
-    y: wp.array[wp.vec3],
-    # Scalars:
-    alpha: float,
-    frame_dt: float,
-    dt: float,
-    begin: int,
-    rounds: int,
-    end: int,
-    # State in:
-    q_in: wp.array[wp.vec3],
-    dq_in: wp.array[wp.vec3],
-    # Out:
-    q_out: wp.array[wp.vec3],
-    dq_out: wp.array[wp.vec3],
-):
+def implicit_substep_serial(m: Sweeps, c: ControlIn, s: Substep, h: Hierarchy, begin: int, rounds: int, end: int):
     """An implicit substep, or part of one (``serial_substep``'s ``begin``, ``rounds`` and ``end``), in one launch:
     the CPU device, where detection runs between substeps, or between rounds of sweeps with self-contact."""
-    serial_substep(adjacency, bending, limits, colors, hierarchy, sc, air, params, colliders, handles,
-                   forces, solve, alpha, frame_dt, dt, begin, rounds, end, q_in, dq_in, y, q_out, dq_out)  # fmt: skip
+    serial_substep(m, c, s, h, begin, rounds, end)
 
 
 @wp.kernel
-def implicit_frame_serial(
-    # Model:
-    adjacency: Adjacency,
-    bending: Bending,
-    limits: Limits,
-    colors: Colors,
-    hierarchy: Hierarchy,
-    sc: SelfContacts,
-    air: Air,
-    # Control:
-    params: Params,
-    colliders: Colliders,
-    handles: Handles,
-    forces: Forces,
-    # Scratch:
-    solve: Solve,
-    y: wp.array[wp.vec3],
-    # Scalars:
-    substeps: int,
-    frame_dt: float,
-    # State in/out: the frame starts in (q_a, dq_a); odd substeps write (q_b, dq_b), even ones (q_a, dq_a).
-    q_a: wp.array[wp.vec3],
-    dq_a: wp.array[wp.vec3],
-    q_b: wp.array[wp.vec3],
-    dq_b: wp.array[wp.vec3],
-):
-    """A whole implicit frame in one launch: Warp's CPU device runs a kernel on one thread, where a frame of
-    colour sweeps would be hundreds of launches."""
-    dt = frame_dt / float(substeps)
+def implicit_frame_serial(m: Sweeps, c: ControlIn, h: Hierarchy, steps: wp.array[Substep], substeps: int):
+    """A whole implicit frame in one launch: Warp's CPU device runs a kernel on one thread, where a frame of colour
+    sweeps would be hundreds of launches. ``steps``: the substep from the frame's buffers into the others, and back
+    (even substeps the first, odd ones the second), each at its own end ``alpha``."""
+    dt = steps[0].frame_dt / float(substeps)
     for k in range(substeps):
-        alpha = float(k + 1) / float(substeps)
-        if k % 2 == 0:
-            serial_substep(adjacency, bending, limits, colors, hierarchy, sc, air, params, colliders,
-                           handles, forces, solve, alpha, frame_dt, dt, 1, 0, 1, q_a, dq_a, y, q_b, dq_b)  # fmt: skip
-        else:
-            serial_substep(adjacency, bending, limits, colors, hierarchy, sc, air, params, colliders,
-                           handles, forces, solve, alpha, frame_dt, dt, 1, 0, 1, q_b, dq_b, y, q_a, dq_a)  # fmt: skip
+        s = steps[k % 2]
+        s.dt = dt
+        s.alpha = float(k + 1) / float(substeps)
+        serial_substep(m, c, s, h, 1, 0, 1)

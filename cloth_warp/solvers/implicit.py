@@ -190,6 +190,9 @@ class ImplicitSolver(Solver):
         self.colors.offsets = wp.array(offsets, dtype=int, device=d)
         self.colors.vertex = wp.array(np.concatenate(self.color_sets).astype(np.int32), dtype=int, device=d)
         worlds = model.world_count
+        self.color_items = [len(c) * worlds for c in self.color_sets]
+        """Items of each colour's sweep stage (threads of its launch)."""
+        self.colors.items = wp.array(np.array(self.color_items, dtype=np.int32), dtype=int, device=d)
         s = self.solve = Solve()
         s.spacing = wp.array(rest_spacing(model), dtype=float, device=d)
         s.residual = wp.zeros(worlds, dtype=float, device=d)
@@ -216,9 +219,18 @@ class ImplicitSolver(Solver):
         self.multigrid = Multigrid(model, adjacency_rows, limit_rows, enabled=multigrid)
         self.multigrid.hierarchy.load = s.load
         """The grid cloth's coarse grids (none for any other world: its sweeps go without a coarse correction)."""
-        self._begin_dim = max(
-            model.particle_count, worlds, self.limits.edge_lambda.shape[0], self.limits.tether_lambda.shape[0]
-        )
+        span = max(model.particle_count, worlds, self.limits.edge_lambda.shape[0], self.limits.tether_lambda.shape[0])
+        limit_items = self.limits.edges_per_world * worlds + model.particle_count if self.has_limits else 0
+        self.sizes = implicit.Sizes(0, 0, 0, 0, 0)
+        """Item counts of the substep's stages (``kernels/implicit.py``: by ``SPAN``, ``PARTICLES``, ...)."""
+        for index, size in (
+            (implicit.SPAN, span),
+            (implicit.PARTICLES, model.particle_count),
+            (implicit.WORLDS, worlds),
+            (implicit.LIMIT_ITEMS, limit_items),
+            (implicit.ONE, 1),
+        ):
+            self.sizes[index] = size
         self.self_contacts = self_contact_lists(d)
         """The self-contact pairs the sweeps see (disabled until :meth:`bind` gives a detection)."""
         self.detection = None
@@ -296,66 +308,59 @@ class ImplicitSolver(Solver):
         self._detect(control, x, self._motion, first=False)
 
     # ------------------------------------------------------------------------------------------------
-    # One substep as launches (CUDA; on the CPU only for the tests that compare it with the one-launch form).
+    # One substep: the stage tables of kernels/implicit.py, launched (CUDA; on the CPU for the tests that compare the
+    # two forms) or in one thread (kernels/implicit_serial.py, generated from the same tables).
 
-    def _iteration(self, control, state_in, alpha, dt, x):
-        """``SWEEPS_PER_ITERATION`` sweeps, the coarse correction, the multipliers' update, the check."""
-        d, worlds = self.device, self.model.world_count
-        for _ in range(implicit.SWEEPS_PER_ITERATION):
-            for c, vertices in enumerate(self.color_sets):
-                wp.launch(
-                    implicit.vbd_color,
-                    dim=len(vertices) * worlds,
-                    inputs=[self.adjacency, self.bending, self.limits, self.colors, c, self.self_contacts, self.air,
-                            control.params, control.colliders, self.solve, state_in.particle_q, self.y, alpha,
-                            control.frame_dt, dt],
-                    outputs=[x],
-                    device=d,
-                )  # fmt: skip
-        if self.multigrid.corrects:
-            self.multigrid.correction(self, control, state_in, alpha, dt, x)
-        if self.has_limits:
-            edges = self.limits.edges_per_world * worlds
-            wp.launch(
-                implicit.update_limits,
-                dim=edges + self.model.particle_count,
-                inputs=[self.limits, control.params, self.solve, x, dt, edges],
-                device=d,
-            )
-        wp.launch(implicit.check_worlds, dim=worlds, inputs=[self.solve], device=d)
-        wp.launch(implicit.finish_checks, dim=1, inputs=[self.solve], device=d)
+    def _sweeps(self) -> implicit.Sweeps:
+        """The model side of the stages' arguments, as the solver holds it now (self-contact comes with :meth:`bind`,
+        the wind's arrays with the first wind)."""
+        m = implicit.Sweeps()
+        m.adjacency, m.bending, m.limits, m.colors = self.adjacency, self.bending, self.limits, self.colors
+        m.sc, m.air, m.solve = self.self_contacts, self.air, self.solve
+        return m
+
+    @staticmethod
+    def _control_in(control) -> implicit.ControlIn:
+        c = implicit.ControlIn()
+        c.params, c.colliders, c.handles, c.forces = control.params, control.colliders, control.handles, control.forces
+        return c
+
+    def _substep(self, state_in, state_out, alpha: float, dt: float, frame_dt: float) -> implicit.Substep:
+        s = implicit.Substep()
+        s.x_n, s.dq_n, s.y = state_in.particle_q, state_in.particle_dq, self.y
+        s.x, s.dq_out = state_out.particle_q, state_out.particle_dq
+        s.dt, s.alpha, s.frame_dt = float(dt), float(alpha), float(frame_dt)
+        s.sizes = self.sizes
+        return s
+
+    def _launch(self, stages, m, c, s, control, state_in, x):
+        """The stages in turn, a launch each (a sweep stage: one a colour)."""
+        for stage in stages:
+            if stage is implicit.CORRECTION:
+                if self.multigrid.corrects:
+                    self.multigrid.correction(self, control, state_in, s.alpha, s.dt, x)
+            elif stage.size == implicit.COLOR:
+                for color, items in enumerate(self.color_items):
+                    wp.launch(stage.kernel, dim=items, inputs=[m, c, s, color], device=self.device)
+            elif self.sizes[stage.size] > 0:
+                wp.launch(stage.kernel, dim=self.sizes[stage.size], inputs=[m, c, s], device=self.device)
 
     def step(self, state_in, state_out, control, contacts, dt, *, substep=0, substeps=1):
-        n, d = self.model.particle_count, self.device
+        n = self.model.particle_count
         if n == 0:
             return
         alpha = substep_end(substep, substeps)
-        q_out = state_out.particle_q
         if self.detection is None and self.serial:
             self._serial_substep(state_in, state_out, control, alpha, dt, begin=True, rounds=0, end=True)
         else:
-            wp.launch(
-                implicit.begin_step,
-                dim=self._begin_dim,
-                inputs=[
-                    control.params,
-                    control.colliders,
-                    control.handles,
-                    control.forces,
-                    state_in.particle_q,
-                    state_in.particle_dq,
-                    dt,
-                    alpha,
-                    control.frame_dt,
-                    self.model.world_count,
-                ],
-                outputs=[self.air, self.solve, self.limits, self.y, q_out],
-                device=d,
-            )
+            q_out = state_out.particle_q
+            m, c = self._sweeps(), self._control_in(control)
+            s = self._substep(state_in, state_out, alpha, dt, control.frame_dt)
+            self._launch(implicit.BEGIN, m, c, s, control, state_in, q_out)
             if self.detection is not None:
                 self._detect(control, state_in.particle_q, state_in.particle_dq, first=True)
                 wp.launch(implicit.bound_start, dim=n, inputs=[self.self_contacts, control.params], outputs=[q_out],
-                          device=d)  # fmt: skip
+                          device=self.device)  # fmt: skip
             if self.serial:
                 # Rounds of sweeps in one launch each, detection between them, until every copy has converged.
                 while True:
@@ -366,57 +371,35 @@ class ImplicitSolver(Solver):
                     self._redetect(control, q_out)
                 self._serial_substep(state_in, state_out, control, alpha, dt, begin=False, rounds=-1, end=True)
             else:
-                body = self._round if self.detection is not None else self._iteration
-                wp.capture_while(
-                    self.solve.remaining, body, control=control, state_in=state_in, alpha=alpha, dt=dt, x=q_out
-                )
-                wp.launch(
-                    implicit.end_step,
-                    dim=n,
-                    inputs=[control.params, control.colliders, control.handles, state_in.particle_q,
-                            state_in.particle_dq, alpha, control.frame_dt, dt],
-                    outputs=[q_out, state_out.particle_dq],
-                    device=d,
-                )  # fmt: skip
+
+                def iteration():
+                    self._launch(implicit.ITERATION, m, c, s, control, state_in, q_out)
+
+                def round_():
+                    # With self-contact: ROUND_ITERATIONS iterations (those after a copy converged do nothing), then
+                    # detection at the iterate for the next round.
+                    for _ in range(ROUND_ITERATIONS):
+                        iteration()
+                    self._redetect(control, q_out)
+
+                wp.capture_while(self.solve.remaining, round_ if self.detection is not None else iteration)
+                self._launch(implicit.END, m, c, s, control, state_in, q_out)
         self.after_step(state_in, state_out, control, contacts, dt, substep=substep, substeps=substeps)
-
-    def _round(self, control, state_in, alpha, dt, x):
-        """With self-contact: ``ROUND_ITERATIONS`` iterations (those after a copy converged do nothing), then
-        detection at the iterate for the next round."""
-        for _ in range(ROUND_ITERATIONS):
-            self._iteration(control, state_in, alpha, dt, x)
-        self._redetect(control, x)
-
-    def _serial_head(self, control) -> list:
-        """The arguments the one-thread kernels (``kernels/implicit_serial.py``) start with: model, control, scratch."""
-        return [self.adjacency, self.bending, self.limits, self.colors, self.multigrid.hierarchy, self.self_contacts,
-                self.air, control.params, control.colliders, control.handles, control.forces, self.solve,
-                self.y]  # fmt: skip
 
     def _serial_substep(self, state_in, state_out, control, alpha, dt, *, begin: bool, rounds: int, end: bool):
         key = ("substep", id(state_in), id(state_out), id(control), begin, rounds, end)
         launch = self._launches.get(key)
+        s = self._substep(state_in, state_out, alpha, dt, control.frame_dt)
         if launch is None:
             launch = self._launches[key] = wp.launch(
                 implicit_serial.implicit_substep_serial,
                 dim=1,
-                inputs=[
-                    *self._serial_head(control),
-                    alpha,
-                    control.frame_dt,
-                    dt,
-                    int(begin),
-                    int(rounds),
-                    int(end),
-                    state_in.particle_q,
-                    state_in.particle_dq,
-                ],
-                outputs=[state_out.particle_q, state_out.particle_dq],
+                inputs=[self._sweeps(), self._control_in(control), s, self.multigrid.hierarchy, int(begin),
+                        int(rounds), int(end)],
                 device=self.device,
                 record_cmd=True,
-            )
-        launch.set_param_by_name("alpha", float(alpha))
-        launch.set_param_by_name("dt", float(dt))
+            )  # fmt: skip
+        launch.set_param_by_name("s", s)
         launch.launch()
 
     def frame(self, state_a, state_b, control, contacts, substeps, frame_dt):
@@ -426,22 +409,18 @@ class ImplicitSolver(Solver):
         control.prepare_substep(state_a, 0, substeps)
         key = (id(state_a), id(state_b), id(control), substeps, frame_dt)
         if key not in self._launches:
-            self._launches[key] = wp.launch(
+            # The substep from the frame's buffers into the others, and back; the kernel sets each one's dt and alpha.
+            steps = [self._substep(a, b, 0.0, 0.0, frame_dt) for a, b in ((state_a, state_b), (state_b, state_a))]
+            steps = wp.array(steps, dtype=implicit.Substep, device=self.device)
+            launch = wp.launch(
                 implicit_serial.implicit_frame_serial,
                 dim=1,
-                inputs=[
-                    *self._serial_head(control),
-                    substeps,
-                    frame_dt,
-                    state_a.particle_q,
-                    state_a.particle_dq,
-                    state_b.particle_q,
-                    state_b.particle_dq,
-                ],
+                inputs=[self._sweeps(), self._control_in(control), self.multigrid.hierarchy, steps, substeps],
                 device=self.device,
                 record_cmd=True,
             )
-        self._launches[key].launch()
+            self._launches[key] = (launch, steps)  # the steps' array lives as long as the launch that reads it
+        self._launches[key][0].launch()
         return state_b if substeps % 2 else state_a
 
     def kernels(self):
