@@ -7,8 +7,10 @@ The driver (:class:`~cloth_warp.simulator.Simulator`) only advances frames; the 
 
 from __future__ import annotations
 
+import contextlib
 import os
 import queue
+import signal
 import threading
 from dataclasses import dataclass
 
@@ -18,6 +20,25 @@ import warp as wp
 from .checkpoint import save_checkpoint
 from .render import capture_frame, frames_from_simulator
 from .usd import UsdWriter, check_join, check_output_path, join_frames, partial_path
+
+_STOP_SIGNALS = {signal.SIGINT, signal.SIGTERM}
+
+
+@contextlib.contextmanager
+def _signals_held():
+    """Ctrl-C and SIGTERM held while the simulating thread hands a frame over: a Python signal handler raises in the
+    middle of whatever runs, and raised inside a queue's locking it can leave the writer thread waiting for a frame
+    that was queued without its wake-up (seen: a run that never exited after SIGTERM). Held, a signal is delivered
+    as the block ends, between two hand-overs. Elsewhere than in the main thread, or without POSIX signal masks
+    (Windows), nothing to hold."""
+    if not hasattr(signal, "pthread_sigmask") or threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    before = signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, before)
 
 
 class FrameExporter:
@@ -56,14 +77,16 @@ class FrameExporter:
         (numpy; :class:`ColliderSampler`), or None for the model's."""
         if self.error is not None:
             raise self.error
-        k = self.free.get()
+        with _signals_held():
+            k = self.free.get()
         wp.copy(self.buffers[k], positions)
         if self.velocity_buffers is not None:
             wp.copy(self.velocity_buffers[k], displacements)
         event = wp.Event(self.device) if self.device.is_cuda else None
         if event is not None:
             wp.record_event(event)
-        self.work.put((time_code, k, event, dt, colliders))
+        with _signals_held():
+            self.work.put((time_code, k, event, dt, colliders))
 
     def _run(self):
         while True:
@@ -96,15 +119,17 @@ class FrameExporter:
 
     def wait(self):
         """Waits until every submitted frame is written, keeping the thread; re-raises a writer error."""
-        taken = [self.free.get() for _ in self.buffers]
-        for k in taken:
-            self.free.put(k)
+        with _signals_held():
+            taken = [self.free.get() for _ in self.buffers]
+            for k in taken:
+                self.free.put(k)
         if self.error is not None:
             raise self.error
 
     def finish(self):
         """Waits until every submitted frame is written; re-raises a writer error."""
-        self.work.put(None)
+        with _signals_held():
+            self.work.put(None)
         self.thread.join()
         if self.error is not None:
             raise self.error
