@@ -116,19 +116,33 @@ def test_preview_while_simulating(tmp_path):
         (["render", "demo.usda", "--out", "o.png", "--copy", "2"], "has no batch copy 2"),
     ],
 )
-def test_bad_render_input_is_one_line_and_exit_2(tmp_path, args, message):
+def test_bad_render_input_is_one_line_and_exit_2(demo_dir, monkeypatch, capsys, args, message):
+    """The render command's bad input, each case in this process (``cli.main``, as the console script calls it):
+    one line naming the field and value, exit 2, nothing written. The demo file is written once for all the cases
+    (a fresh process for each made this test 14 process starts)."""
+    from cloth_warp import cli
+
+    monkeypatch.chdir(demo_dir)
+    before = set(os.listdir(demo_dir))
+    capsys.readouterr()
+    status = cli.main(args)
+    err = capsys.readouterr().err
+    lines = [line for line in err.strip().splitlines() if not line.startswith("Warp CUDA warning")]
+    assert status == 2 and len(lines) == 1 and message in lines[0], err
+    assert set(os.listdir(demo_dir)) == before
+
+
+@pytest.fixture(scope="module")
+def demo_dir(tmp_path_factory):
+    """A folder with a 2-frame demo file and an empty stage (what the bad-input cases read)."""
     from pxr import Usd
 
-    Usd.Stage.CreateNew(str(tmp_path / "empty.usda")).Save()
-    assert (
-        run_cli("demo", "--out", "demo.usda", "--frames", "2", "--device", "cpu", "--quiet", cwd=tmp_path).returncode
-        == 0
-    )
-    before = set(os.listdir(tmp_path))
-    result = run_cli(*args, cwd=tmp_path)
-    lines = [line for line in result.stderr.strip().splitlines() if not line.startswith("Warp CUDA warning")]
-    assert result.returncode == 2 and len(lines) == 1 and message in lines[0], result.stderr
-    assert set(os.listdir(tmp_path)) == before
+    from cloth_warp import cli
+
+    folder = tmp_path_factory.mktemp("render_input")
+    Usd.Stage.CreateNew(str(folder / "empty.usda")).Save()
+    assert cli.main(["demo", "--out", str(folder / "demo.usda"), "--frames", "2", "--device", "cpu", "--quiet"]) == 0
+    return folder
 
 
 def test_frames_type_is_plain_data():
