@@ -109,7 +109,9 @@ def test_ctrl_c_keeps_the_frames_so_far(tmp_path, sig, status, word):
     finally:
         proc.kill()  # a run that ignored the signal must not outlive the test (a no-op once it has exited)
     assert proc.returncode == status, err
-    assert time.time() - t0 < 5.0  # within a second or two, and then some for a loaded CI machine
+    # Within a few seconds: 1.5-3.2 s on an idle 2-core machine (the partial file's last clip is saved and its
+    # writer processes end), up to 5.6 s with both cores busy, as under the parallel suite.
+    assert time.time() - t0 < 10.0
     assert f"{word}" in err and "at frame" in err and "kept in" in err
     start, end = _time_codes(tmp_path / "long.usdc")
     assert start == 0.0 and end >= 1
