@@ -187,6 +187,9 @@ def test_in_memory_shards_give_the_single_simulator(tmp_path):
         assert [a.shape[0] for a in sharded.positions_device()] == [3 * 36, 3 * 36, 2 * 36]
 
 
+BAD_SCENE = '[simulation]\nframes = 2\n[[cloth]]\nname = "sheet"\nresolution = [4, 4]\n[batch]\ncount = 8\n'
+
+
 @pytest.mark.parametrize(
     "args, message",
     [
@@ -194,14 +197,33 @@ def test_in_memory_shards_give_the_single_simulator(tmp_path):
         (["--shards", "9"], "--shards: 9 shards for 8 copies"),
         (["--devices", "cpu,gpu7"], "--devices: unknown device 'gpu7'"),
         (["--shards", "2", "--checkpoint", "ck.npz"], "--checkpoint: a sharded run checkpoints each shard"),
+    ],
+)
+def test_bad_options_are_one_line_and_write_nothing(tmp_path, capsys, args, message):
+    """In this process (``cli.main``, as the console script calls it); the Ray cases below in a fresh one."""
+    from cloth_warp import cli
+
+    scene = tmp_path / "scene.toml"
+    scene.write_text(BAD_SCENE)
+    capsys.readouterr()
+    assert cli.main(["run", str(scene), "--out", str(tmp_path / "run.usda"), *args]) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0], lines
+    assert sorted(os.listdir(tmp_path)) == ["scene.toml"]
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
         # Ray itself retries an address where nothing answers for minutes, printing as it goes:
         (["--shards", "2", "--ray", "127.0.0.1:1"], "--ray: nothing answers at '127.0.0.1:1'"),
         (["--shards", "2", "--ray", "nonsense"], "--ray: 'nonsense' is no Ray address"),
     ],
 )
-def test_bad_options_are_one_line_and_write_nothing(tmp_path, args, message):
+def test_bad_ray_options_are_one_line_and_write_nothing(tmp_path, args, message):
+    """A fresh process: what Ray starts or prints must not stay in the test's."""
     scene = tmp_path / "scene.toml"
-    scene.write_text('[simulation]\nframes = 2\n[[cloth]]\nname = "sheet"\nresolution = [4, 4]\n[batch]\ncount = 8\n')
+    scene.write_text(BAD_SCENE)
     result = run_cli("run", str(scene), "--out", str(tmp_path / "run.usda"), *args, cwd=tmp_path)
     assert result.returncode == 2, result.stderr
     lines = result.stderr.strip().splitlines()
