@@ -85,6 +85,13 @@ def aero_drag_matrix(forces: Forces, x0: wp.vec3, x1: wp.vec3, x2: wp.vec3, u: w
     return (nn * cn + (wp.identity(n=3, dtype=float) - nn) * ct) * half_rho_a
 
 
+@wp.func(inline=True)
+def triangle_particles(forces: Forces, t: int, base: int):
+    """The particles of triangle ``t`` of the world whose first particle is ``base``."""
+    tri = forces.tri[t]
+    return base + tri[0], base + tri[1], base + tri[2]
+
+
 @wp.func
 def aero_triangle_force(
     forces: Forces, world: int, x0: wp.vec3, x1: wp.vec3, x2: wp.vec3, v0: wp.vec3, v1: wp.vec3, v2: wp.vec3, t: float
@@ -94,6 +101,29 @@ def aero_triangle_force(
     w = wind_at(forces, world, (x0 + x1 + x2) / 3.0, t)
     u = (v0 + v1 + v2) / 3.0 - w
     return -(aero_drag_matrix(forces, x0, x1, x2, u) * u)
+
+
+@wp.func
+def scatter_triangle_force(
+    forces: Forces,
+    world: int,
+    base: int,
+    tri: int,
+    q: wp.array[wp.vec3],
+    dq: wp.array[wp.vec3],
+    inv_dt: float,
+    t: float,
+    f_acc: wp.array[wp.vec3],
+):
+    """Adds a third of triangle ``tri``'s aerodynamic force at time ``t`` to each of its vertices' entries of
+    ``f_acc`` (``world``, first particle ``base``; velocities ``dq * inv_dt``)."""
+    a, b, c = triangle_particles(forces, tri, base)
+    fv = aero_triangle_force(forces, world, q[a], q[b], q[c], dq[a] * inv_dt, dq[b] * inv_dt, dq[c] * inv_dt, t)
+    third = fv / 3.0
+    wp.atomic_add(f_acc, a, third)
+    wp.atomic_add(f_acc, b, third)
+    wp.atomic_add(f_acc, c, third)
+    return 0
 
 
 @wp.func
@@ -116,10 +146,7 @@ def aero_vertex_force(
     if wp.length_sq(forces.wind[world]) == 0.0:
         return f, jv
     for k in range(forces.vertex_offsets[local], forces.vertex_offsets[local + 1]):
-        tri = forces.tri[forces.vertex_tri[k]]
-        a = base + tri[0]
-        b = base + tri[1]
-        c = base + tri[2]
+        a, b, c = triangle_particles(forces, forces.vertex_tri[k], base)
         xa = q[a]
         xb = q[b]
         xc = q[c]
@@ -158,10 +185,7 @@ def aero_vertex_drag(
         return cmat, b
     i = base + local
     for k in range(forces.vertex_offsets[local], forces.vertex_offsets[local + 1]):
-        tri = forces.tri[forces.vertex_tri[k]]
-        a = base + tri[0]
-        bb = base + tri[1]
-        c = base + tri[2]
+        a, bb, c = triangle_particles(forces, forces.vertex_tri[k], base)
         xa = x_n[a]
         xb = x_n[bb]
         xc = x_n[c]
@@ -172,36 +196,3 @@ def aero_vertex_drag(
         cmat += d / 9.0
         b -= (d * ((vsum - dq_n[i] * inv_dt) / 3.0 - w)) / 3.0
     return cmat, b
-
-
-@wp.kernel(grid_stride=False)
-def eval_aero(
-    # Model:
-    forces: Forces,
-    particles_per_world: int,
-    # State in:
-    q: wp.array[wp.vec3],
-    dq: wp.array[wp.vec3],
-    inv_dt: float,
-    alpha0: float,
-    frame_dt: float,
-    # Out:
-    particle_f: wp.array[wp.vec3],
-):
-    """The reference method's per-triangle aerodynamic forces, added to both... each of the three vertices
-    (atomics: float sums in thread order)."""
-    tid = wp.tid()
-    world = tid // forces.triangles_per_world
-    if wp.length_sq(forces.wind[world]) == 0.0:
-        return
-    base = world * particles_per_world
-    tri = forces.tri[tid - world * forces.triangles_per_world]
-    a = base + tri[0]
-    b = base + tri[1]
-    c = base + tri[2]
-    t = forces.time[0] + alpha0 * frame_dt
-    f = aero_triangle_force(forces, world, q[a], q[b], q[c], dq[a] * inv_dt, dq[b] * inv_dt, dq[c] * inv_dt, t)
-    third = f / 3.0
-    wp.atomic_add(particle_f, a, third)
-    wp.atomic_add(particle_f, b, third)
-    wp.atomic_add(particle_f, c, third)

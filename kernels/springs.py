@@ -11,6 +11,8 @@ multiplies a spring fewer), so :func:`spring_tension` takes the relative motion 
 
 import warp as wp
 
+from .params import Params
+
 wp.set_module_options({"enable_backward": False})
 
 # Below this length [m] a spring has no defined direction; it contributes no force instead of a NaN.
@@ -66,97 +68,156 @@ class Adjacency:
     """Material index local to the world of the stretch, shear and bend springs."""
 
 
+@wp.struct
+class Motion:
+    """A state's arrays as kernels take them: positions and the displacements over the last substep."""
+
+    q: wp.array[wp.vec3]
+    """Positions [m], shape (particle_count,)."""
+    dq: wp.array[wp.vec3]
+    """Displacements [m] over the last substep (``v = dq / dt``), shape (particle_count,)."""
+
+
+@wp.struct
+class GridWorld:
+    """What a grid walk reads of one world beside the particles' motion: the grid's size, rest lengths and the
+    world's spring coefficients (small values, cheap to pass per particle)."""
+
+    nx: int
+    ny: int
+    rest: vec6
+    """Rest lengths [m] in the order of ``GRID_OFFSETS``."""
+    coef: vec6
+    """(ke, kd) of the stretch, shear and bend springs, interleaved; kd per unit of the relative motion the walk
+    uses (``grid_world``'s ``kd_scale``)."""
+
+
 @wp.func
-def grid_material(material_ke: wp.array[float], material_kd: wp.array[float], m: wp.vec3i, base: int, kd_scale: float):
-    """(ke, kd * kd_scale) of a grid world's stretch, shear and bend springs, interleaved."""
-    return vec6(
-        material_ke[base + m[0]],
-        material_kd[base + m[0]] * kd_scale,
-        material_ke[base + m[1]],
-        material_kd[base + m[1]] * kd_scale,
-        material_ke[base + m[2]],
-        material_kd[base + m[2]] * kd_scale,
+def grid_world(adjacency: Adjacency, params: Params, world: int, kd_scale: float):
+    """The grid of ``adjacency`` with ``world``'s spring coefficients, its damping times ``kd_scale`` (1: the
+    relative velocity is used; ``1 / dt``: the relative displacement, three multiplies a spring fewer)."""
+    g = GridWorld()
+    g.nx = adjacency.grid_nx
+    g.ny = adjacency.grid_ny
+    g.rest = adjacency.grid_rest
+    m = adjacency.grid_material
+    base = world * params.materials_per_world
+    ke = params.material_ke
+    kd = params.material_kd
+    g.coef = vec6(
+        ke[base + m[0]],
+        kd[base + m[0]] * kd_scale,
+        ke[base + m[1]],
+        kd[base + m[1]] * kd_scale,
+        ke[base + m[2]],
+        kd[base + m[2]] * kd_scale,
+    )
+    return g
+
+
+@wp.func(inline=True)
+def on_grid(grid: GridWorld, i: int, j: int, di: int, dj: int):
+    """Whether grid particle (i, j) has a neighbour at (i + di, j + dj). Inlined where the offsets are constants
+    (an unrolled walk), one comparison remains per nonzero offset."""
+    return (
+        (di <= 0 or i + di < grid.nx)
+        and (di >= 0 or i + di >= 0)
+        and (dj <= 0 or j + dj < grid.ny)
+        and (dj >= 0 or j + dj >= 0)
     )
 
 
-def _grid_walk(sign: int, scatter: bool, kinds: int = 6):
+@wp.func(inline=True)
+def grid_tension(grid: GridWorld, k: int, q: wp.vec3, qn: wp.vec3, relative: wp.vec3):
+    """``spring_tension`` of the grid spring of offset ``k`` (``GRID_OFFSETS``) from the particle at ``q`` to its
+    neighbour at ``qn``, ``relative`` their relative motion."""
+    kind = k // 2
+    return spring_tension(q, qn, relative, grid.rest[k], grid.coef[2 * kind], grid.coef[2 * kind + 1])
+
+
+def _grid_gather(sign: int, kinds: int):
     """The walk over a grid particle's springs to its neighbours at ``sign * GRID_OFFSETS`` (``+1``: the springs
-    where it comes first; ``-1``: second), with ``sign``, ``scatter`` and the springs walked fixed when it is
-    compiled: ``kinds = 6`` all, ``4`` stretch and shear only (a grid without bend springs)."""
+    where it comes first; ``-1``: second), ``kinds = 6`` all, ``4`` stretch and shear only (a grid without bend
+    springs), fixed when it is compiled."""
 
     def walk(
         f: wp.vec3,
-        q_in: wp.array[wp.vec3],
-        dq_in: wp.array[wp.vec3],
+        grid: GridWorld,
+        state_in: Motion,
         p: int,
         i: int,
         j: int,
-        nx: int,
-        ny: int,
         q: wp.vec3,
         dq: wp.vec3,
-        rest: vec6,
-        coef: vec6,
-        relative_scale: float,
-        f_out: wp.array[wp.vec3],
+        inv_dt: float,
     ):
-        """``f`` plus the forces on grid particle (i, j), stored at ``p``, of its springs to these neighbours,
-        added one by one in the order the builder lists them (so that both halves of a gather sum as one walk
-        would). ``coef`` holds (ke, kd) per kind (``grid_material``); the relative motion is
-        ``(dq - dq_j) * relative_scale``. The scattering variant adds each spring's force on the neighbour to
-        its entry of ``f_out`` (the serial CPU frame visits every spring once)."""
+        """``f`` plus the forces on grid particle (i, j), stored at ``p`` with motion ``q, dq``, of its springs to
+        these neighbours, added one by one in the order the builder lists them (so that both halves of a gather sum
+        as one walk would); the relative motion is the relative velocity ``(dq - dq_j) * inv_dt``."""
         for k in range(wp.static(kinds)):
             di = GRID_OFFSETS[k, 0] * wp.static(sign)
             dj = GRID_OFFSETS[k, 1] * wp.static(sign)
-            # Unrolled with constant offsets, one comparison remains per nonzero offset.
-            if (
-                (di <= 0 or i + di < nx)
-                and (di >= 0 or i + di >= 0)
-                and (dj <= 0 or j + dj < ny)
-                and (dj >= 0 or j + dj >= 0)
-            ):
-                n = p + dj * nx + di
-                kind = k // 2
-                t = spring_tension(
-                    q, q_in[n], (dq - dq_in[n]) * relative_scale, rest[k], coef[2 * kind], coef[2 * kind + 1]
-                )
-                f -= t
-                if wp.static(scatter):
-                    wp.atomic_add(f_out, n, t)
+            if on_grid(grid, i, j, di, dj):
+                n = p + dj * grid.nx + di
+                f -= grid_tension(grid, k, q, state_in.q[n], (dq - state_in.dq[n]) * inv_dt)
         return f
 
-    name = f"grid_walk_{'forward' if sign > 0 else 'backward'}{'_scatter' if scatter else ''}_{kinds}"
-    return wp.func(walk, name=name)
+    return wp.func(walk, name=f"grid_gather_{'forward' if sign > 0 else 'backward'}_{kinds}")
 
 
-# (direction, scatter, kinds) -> walk: gather reads both directions, the serial frame the forward one with
-# scatter; grids with and without bend springs.
-GRID_WALKS = {
-    key: _grid_walk(*key) for key in [(s, c, k) for s, c in ((1, False), (-1, False), (1, True)) for k in (6, 4)]
-}
+def _grid_scatter(kinds: int):
+    """The walk over the springs where a grid particle comes first that also hands each spring's force to the
+    other particle (the serial CPU frame visits every spring once), ``kinds`` as in ``_grid_gather``."""
+
+    def walk(
+        f: wp.vec3,
+        grid: GridWorld,
+        state_in: Motion,
+        p: int,
+        i: int,
+        j: int,
+        q: wp.vec3,
+        dq: wp.vec3,
+        f_acc: wp.array[wp.vec3],
+    ):
+        """``f`` plus the forces on grid particle (i, j) of its springs to the neighbours after it; each spring's
+        force on the neighbour is added to its entry of the accumulator ``f_acc``. The relative motion is the
+        relative displacement (``grid.coef``'s damping has ``1 / dt`` folded in)."""
+        for k in range(wp.static(kinds)):
+            di = GRID_OFFSETS[k, 0]
+            dj = GRID_OFFSETS[k, 1]
+            if on_grid(grid, i, j, di, dj):
+                n = p + dj * grid.nx + di
+                t = grid_tension(grid, k, q, state_in.q[n], dq - state_in.dq[n])
+                f -= t
+                wp.atomic_add(f_acc, n, t)
+        return f
+
+    return wp.func(walk, name=f"grid_scatter_{kinds}", inline=True)
+
+
+# (direction, kinds) -> the gather walk (a gather reads both directions); kinds -> the scatter walk (the serial
+# frame's, forward only); grids with and without bend springs.
+GRID_GATHER = {(s, k): _grid_gather(s, k) for s in (1, -1) for k in (6, 4)}
+GRID_SCATTER = {k: _grid_scatter(k) for k in (6, 4)}
 
 
 @wp.func
 def rows_spring_force(
-    adjacency: Adjacency,
-    material_ke: wp.array[float],
-    material_kd: wp.array[float],
-    q_in: wp.array[wp.vec3],
-    dq_in: wp.array[wp.vec3],
-    local: int,
-    base: int,
-    material_base: int,
-    q: wp.vec3,
-    dq: wp.vec3,
-    inv_dt: float,
+    adjacency: Adjacency, params: Params, state_in: Motion, p: int, world: int, q: wp.vec3, dq: wp.vec3, inv_dt: float
 ):
-    """Sum of the spring forces on particle ``local`` of the world whose first particle is ``base``, from
-    its compressed row."""
+    """Sum of the spring forces on particle ``p`` of ``world`` (motion ``q, dq``) from its compressed row."""
+    base = world * params.particles_per_world
+    local = p - base
+    material_base = world * params.materials_per_world
     f = wp.vec3(0.0)
     for k in range(adjacency.offsets[local], adjacency.offsets[local + 1]):
         j = base + adjacency.neighbor[k]
         mat = material_base + adjacency.material[k]
-        f -= spring_tension(q, q_in[j], (dq - dq_in[j]) * inv_dt, adjacency.rest[k], material_ke[mat], material_kd[mat])
+        relative = (dq - state_in.dq[j]) * inv_dt
+        f -= spring_tension(
+            q, state_in.q[j], relative, adjacency.rest[k], params.material_ke[mat], params.material_kd[mat]
+        )
     return f
 
 
@@ -172,41 +233,6 @@ class SpringList:
     """Stiffness [N/m] per spring (a copy of its material's: the indirection costs ~15% on the CPU)."""
     kd: wp.array[float]
     """Damping [N s/m] per spring."""
-
-
-@wp.kernel
-def eval_springs(
-    # Model:
-    springs: SpringList,
-    # State in:
-    particle_q: wp.array[wp.vec3],
-    particle_dq: wp.array[wp.vec3],
-    inv_dt: float,
-    # Out:
-    particle_f: wp.array[wp.vec3],
-):
-    tid = wp.tid()
-    ij = springs.indices[tid]
-    i = ij[0]
-    j = ij[1]
-    relative = (particle_dq[i] - particle_dq[j]) * inv_dt
-    t = spring_tension(particle_q[i], particle_q[j], relative, springs.rest[tid], springs.ke[tid], springs.kd[tid])
-    wp.atomic_sub(particle_f, i, t)
-    wp.atomic_add(particle_f, j, t)
-
-
-def launch_eval_springs(springs: SpringList, state, dt: float, particle_f):
-    """Accumulates the spring forces of ``state`` into ``particle_f`` (which must start zeroed)."""
-    count = springs.indices.shape[0]
-    if count == 0:
-        return
-    wp.launch(
-        eval_springs,
-        dim=count,
-        inputs=[springs, state.particle_q, state.particle_dq, 1.0 / dt],
-        outputs=[particle_f],
-        device=particle_f.device,
-    )
 
 
 @wp.kernel
@@ -268,27 +294,19 @@ class Bending:
 
 @wp.func
 def bending_force(
-    bending: Bending,
-    bend_ke: wp.array[float],
-    bend_kd: wp.array[float],
-    q_in: wp.array[wp.vec3],
-    dq_in: wp.array[wp.vec3],
-    local: int,
-    base: int,
-    cloth_base: int,
-    q: wp.vec3,
-    dq: wp.vec3,
-    inv_dt: float,
+    bending: Bending, params: Params, state_in: Motion, p: int, world: int, q: wp.vec3, dq: wp.vec3, inv_dt: float
 ):
-    """``-B sum_j Q_ij ((x_j - x_i) + beta (v_j - v_i))`` [N] on particle ``local`` of the world whose first
-    particle is ``base``: the quadratic bending force (linear in the positions) with its Rayleigh damping."""
-    c = cloth_base + bending.cloth[local]
-    ke = bend_ke[c]
-    kd = bend_kd[c] * inv_dt
+    """``-B sum_j Q_ij ((x_j - x_i) + beta (v_j - v_i))`` [N] on particle ``p`` of ``world`` (motion ``q, dq``):
+    the quadratic bending force (linear in the positions) with its Rayleigh damping."""
+    base = world * params.particles_per_world
+    local = p - base
+    c = world * params.cloths_per_world + bending.cloth[local]
+    ke = params.bend_ke[c]
+    kd = params.bend_kd[c] * inv_dt
     s = wp.vec3(0.0)
     for k in range(bending.offsets[local], bending.offsets[local + 1]):
         j = base + bending.neighbor[k]
-        s += bending.weight[k] * (ke * (q_in[j] - q) + kd * (dq_in[j] - dq))
+        s += bending.weight[k] * (ke * (state_in.q[j] - q) + kd * (state_in.dq[j] - dq))
     return -s
 
 
@@ -297,57 +315,30 @@ def eval_bending(
     # Model:
     bending: Bending,
     # Control:
-    bend_ke: wp.array[float],
-    bend_kd: wp.array[float],
-    particles_per_world: int,
-    cloths_per_world: int,
+    params: Params,
     # State in:
-    particle_q: wp.array[wp.vec3],
-    particle_dq: wp.array[wp.vec3],
+    state_in: Motion,
     inv_dt: float,
-    # Out:
-    particle_f: wp.array[wp.vec3],
+    # Accumulator:
+    f_acc: wp.array[wp.vec3],
 ):
-    """The reference method's bending: each particle adds its own bending force (no sharing, no atomics)."""
-    tid = wp.tid()
-    world = tid // particles_per_world
-    base = world * particles_per_world
-    f = bending_force(
-        bending,
-        bend_ke,
-        bend_kd,
-        particle_q,
-        particle_dq,
-        tid - base,
-        base,
-        world * cloths_per_world,
-        particle_q[tid],
-        particle_dq[tid],
-        inv_dt,
-    )
-    particle_f[tid] = particle_f[tid] + f
+    """Adds each particle's bending force to its entry of ``f_acc`` (no sharing, no atomics)."""
+    p = wp.tid()
+    world = p // params.particles_per_world
+    f_acc[p] = f_acc[p] + bending_force(bending, params, state_in, p, world, state_in.q[p], state_in.dq[p], inv_dt)
 
 
-def launch_eval_bending(bending: Bending, params, state, dt: float, particle_f):
-    """Adds the bending forces of ``state`` to ``particle_f``."""
-    count = particle_f.shape[0]
+def launch_eval_bending(bending: Bending, params, state_in: Motion, dt: float, f_acc):
+    """Adds the bending forces of ``state_in`` (a :class:`Motion`) with substep ``dt`` to ``f_acc``."""
+    count = f_acc.shape[0]
     if count == 0:
         return
     wp.launch(
         eval_bending,
         dim=count,
-        inputs=[
-            bending,
-            params.bend_ke,
-            params.bend_kd,
-            params.particles_per_world,
-            params.cloths_per_world,
-            state.particle_q,
-            state.particle_dq,
-            1.0 / dt,
-        ],
-        outputs=[particle_f],
-        device=particle_f.device,
+        inputs=[bending, params, state_in, 1.0 / dt],
+        outputs=[f_acc],
+        device=f_acc.device,
     )
 
 

@@ -1,40 +1,83 @@
 """Explicit position Verlet: the substep kernels of the three Verlet solvers (``cloth_warp/solvers/verlet.py``).
 
 ``q_next = q + (q - q_prev) exp(-drag dt) + a dt^2`` (:func:`advance_particle`, the one update every form
-uses). The state keeps the displacement ``dq = q - q_prev`` rather than ``q_prev`` itself: in float32 far from
-the origin, ``q - q_prev`` of two large, nearly equal numbers loses most of its digits, while ``dq`` keeps them
-(measured in ``tests/physics/test_precision.py``). Pinned particles (inverse mass 0) never move.
+uses; :func:`move_particle` adds the collisions and the held particles). The state keeps the displacement
+``dq = q - q_prev`` rather than ``q_prev`` itself: in float32 far from the origin, ``q - q_prev`` of two large,
+nearly equal numbers loses most of its digits, while ``dq`` keeps them (measured in
+``tests/physics/test_precision.py``). Pinned particles (inverse mass 0) never move.
 
 - ``gather`` (CUDA, any size): :func:`step_gather_kernel`, one thread per particle gathers the forces of its
   own springs (each spring is evaluated by both ends, but there are no atomics and the result is
   deterministic), integrates and collides: one launch per substep. The springs are read from the implicit grid
   or from compressed rows, a choice compiled into the kernel. The layout is stored once for world 0; every
   batch copy reads it with its own particle offset, so a batch costs no extra topology memory or bandwidth.
-- ``serial`` (CPU): :func:`frame_serial_kernel`. Warp's CPU device runs a kernel on one thread, where launches,
-  not arithmetic, are what the reference pays for at small sizes: this kernel runs a whole frame (all
-  substeps, every spring once, every particle) in one launch, with plain additions instead of atomics.
-- ``atomic`` (the reference design): ``springs.eval_springs`` then :func:`integrate_verlet` then
-  ``collide.collide_particles``, three launches a substep.
+- ``atomic`` (the reference design) and ``serial`` (CPU) share one list of *stages* (:func:`substep_stages`): the
+  springs one by one into a force accumulator, the wind's force triangle by triangle into it, then every particle
+  (its own forces, integration, collisions; the accumulator consumed). ``atomic`` launches each stage, a thread an
+  element (:func:`stage_kernel`; float sums in thread order on CUDA). ``serial`` runs a whole frame, every
+  substep's stages, in one launch (:func:`frame_serial_kernel`): Warp's CPU device runs a kernel on one thread,
+  where launches, not arithmetic, are what the reference pays for at small sizes. On the CPU device the two give
+  the same bits. A grid world's serial frame reads no spring lists: its particle stage walks each particle's
+  springs to the particles after it and hands them their share, so that a particle's force is complete when its
+  turn comes (a stage that needs its particles in order: the serial frame's only).
+
+Every stage takes the same arguments (:data:`STAGE_ARGS`) and reads its own share of them.
 """
+
+from typing import NamedTuple
 
 import warp as wp
 
 from .collide import Colliders, collider_count, resolve_collisions
-from .forces import Forces, aero_triangle_force, aero_vertex_force
+from .forces import Forces, aero_vertex_force, scatter_triangle_force
 from .handles import Handles, hold_particle
 from .params import Params
 from .springs import (
-    GRID_WALKS,
+    GRID_GATHER,
+    GRID_SCATTER,
     Adjacency,
     Bending,
+    Motion,
     SpringList,
     bending_force,
-    grid_material,
+    grid_world,
     rows_spring_force,
     spring_tension,
 )
 
 wp.set_module_options({"enable_backward": False})
+
+
+@wp.struct
+class ForceTerms:
+    """What a substep's forces read beside the control's parameters (the solver's, made once): the springs in the
+    layout its kernels are compiled for (the others hold placeholders), the bending operator's rows and the wind's
+    force term (the control's :class:`~cloth_warp.kernels.forces.Forces`)."""
+
+    adjacency: Adjacency
+    """The springs seen from each particle (the gather and the serial grid frame)."""
+    springs: SpringList
+    """The springs as flat lists (the spring stage)."""
+    bending: Bending
+    forces: Forces
+
+
+@wp.struct
+class Step:
+    """The substep being taken."""
+
+    alpha: float
+    """Its end as a fraction of the frame (colliders and handles move linearly over a frame)."""
+    frame_dt: float
+    """The frame's length [s]."""
+    dt: float
+    """The substep's length [s]."""
+
+
+@wp.func
+def substep_start(step: Step, frame_start: float):
+    """The time [s] at the substep's start, of a frame that starts at ``frame_start``."""
+    return frame_start + step.alpha * step.frame_dt - step.dt
 
 
 @wp.func
@@ -47,62 +90,22 @@ def advance_particle(q: wp.vec3, dq: wp.vec3, f: wp.vec3, w: float, gravity: wp.
     return q + dq_new, dq_new
 
 
-@wp.func
-def advance_and_collide(
-    q: wp.vec3,
-    dq: wp.vec3,
-    f: wp.vec3,
-    w: float,
-    gravity: wp.vec3,
-    drag: float,
-    radius: float,
-    colliders: Colliders,
-    i: int,
-    world: int,
-    alpha: float,
-    frame_dt: float,
-    dt: float,
-):
-    """Integrates free particle ``i`` of ``world`` under its gathered force ``f``, then resolves its collisions.
-    The particle's parameters come as values, not the ``Params`` struct: the serial frame loads a world's
-    once for all its particles."""
-    q, dq = advance_particle(q, dq, f, w, gravity, drag, dt)
+@wp.func(inline=True)
+def move_particle(
+    params: Params, colliders: Colliders, handles: Handles, step: Step, p: int, world: int, q: wp.vec3,
+    dq: wp.vec3, f: wp.vec3,
+):  # fmt: skip
+    """Particle ``p`` of ``world`` at the substep's end, ``(position, displacement)``, from ``(q, dq)`` at its
+    start under the force ``f`` [N]: integrated and out of the colliders, or, with inverse mass 0, held (at its
+    handle's target) or pinned. Inlined: the structs are not copied at every particle."""
+    w = params.inv_mass[p]
+    if w == 0.0:
+        return hold_particle(handles, p - world * params.particles_per_world, world, q, step.alpha)
+    q, dq = advance_particle(q, dq, f, w, params.gravity[world], params.drag[world], step.dt)
     # Tested here, not inside: passing the collider struct to a function per particle is a copy.
     if collider_count(colliders, world) > 0:
-        q, dq = resolve_collisions(colliders, i, q, dq, radius, world, alpha, frame_dt, dt)
+        q, dq = resolve_collisions(colliders, p, q, dq, params.radius[p], world, step.alpha, step.frame_dt, step.dt)
     return q, dq
-
-
-@wp.kernel(grid_stride=False)
-def integrate_verlet(
-    # Control:
-    params: Params,
-    handles: Handles,
-    # State in:
-    particle_q_in: wp.array[wp.vec3],
-    particle_dq_in: wp.array[wp.vec3],
-    particle_f_in: wp.array[wp.vec3],
-    alpha: float,
-    dt: float,
-    # Out:
-    particle_q_out: wp.array[wp.vec3],
-    particle_dq_out: wp.array[wp.vec3],
-):
-    """The reference method's integration: forces accumulated by ``springs.eval_springs`` are consumed (and
-    zeroed for the next accumulation); collisions follow in their own launch."""
-    tid = wp.tid()
-    f = particle_f_in[tid]
-    particle_f_in[tid] = wp.vec3(0.0)
-    w = params.inv_mass[tid]
-    q = particle_q_in[tid]
-    dq = wp.vec3(0.0)
-    world = tid // params.particles_per_world
-    if w != 0.0:
-        q, dq = advance_particle(q, particle_dq_in[tid], f, w, params.gravity[world], params.drag[world], dt)
-    else:
-        q, dq = hold_particle(handles, tid - world * params.particles_per_world, world, q, alpha)
-    particle_q_out[tid] = q
-    particle_dq_out[tid] = dq
 
 
 _KERNELS: dict = {}
@@ -117,363 +120,351 @@ def step_gather_kernel(layout: str, bend_springs: bool = True, bending: bool = F
         return _KERNELS[key]
     grid = layout == "grid"
     kinds = 6 if bend_springs else 4
-    forward, backward = GRID_WALKS[(1, False, kinds)], GRID_WALKS[(-1, False, kinds)]
+    forward, backward = GRID_GATHER[(1, kinds)], GRID_GATHER[(-1, kinds)]
 
     @wp.kernel(grid_stride=False, module="unique", enable_backward=False)
     def step_gather(
-        # Model:
-        adjacency: Adjacency,
-        bend: Bending,
-        # Control:
+        # In:
+        terms: ForceTerms,
         params: Params,
         colliders: Colliders,
         handles: Handles,
-        forces: Forces,
-        # State in:
-        q_in: wp.array[wp.vec3],
-        dq_in: wp.array[wp.vec3],
-        alpha: float,
-        frame_dt: float,
-        dt: float,
+        state_in: Motion,
+        step: Step,
         # Out:
-        q_out: wp.array[wp.vec3],
-        dq_out: wp.array[wp.vec3],
+        state_out: Motion,
     ):
-        tid = wp.tid()
-        world = tid // params.particles_per_world
-        base = world * params.particles_per_world
-        q = q_in[tid]
-        dq = wp.vec3(0.0)
-        w = params.inv_mass[tid]
-        if w != 0.0:
-            dq = dq_in[tid]
-            inv_dt = 1.0 / dt
-            mb = world * params.materials_per_world
-            f = wp.vec3(0.0)
-            if wp.static(grid):
-                nx = adjacency.grid_nx
-                ny = adjacency.grid_ny
-                i = (tid - base) % nx
-                j = (tid - base) // nx
-                coef = grid_material(params.material_ke, params.material_kd, adjacency.grid_material, mb, 1.0)
-                rest = adjacency.grid_rest
-                f = wp.static(forward)(f, q_in, dq_in, tid, i, j, nx, ny, q, dq, rest, coef, inv_dt, q_out)
-                f = wp.static(backward)(f, q_in, dq_in, tid, i, j, nx, ny, q, dq, rest, coef, inv_dt, q_out)
-            else:
-                kd = params.material_kd
-                f = rows_spring_force(
-                    adjacency, params.material_ke, kd, q_in, dq_in, tid - base, base, mb, q, dq, inv_dt
-                )
-            if wp.static(bending):
-                cb = world * params.cloths_per_world
-                f += bending_force(
-                    bend, params.bend_ke, params.bend_kd, q_in, dq_in, tid - base, base, cb, q, dq, inv_dt
-                )
-            if wp.static(aero):
-                # The forces of the substep's start, at its start time.
-                t = forces.time[0] + alpha * frame_dt - dt
-                if wp.length_sq(forces.wind[world]) > 0.0:
-                    fa, _jv = aero_vertex_force(forces, world, tid - base, base, q_in, dq_in, inv_dt, t)
-                    f += fa
-            gravity = params.gravity[world]
-            q, dq = advance_and_collide(
-                q, dq, f, w, gravity, params.drag[world], params.radius[tid], colliders, tid, world, alpha, frame_dt, dt
-            )
+        """Particle ``tid``'s substep: the forces of its springs (both ends of each), the bending operator's and
+        the wind's, then :func:`move_particle`."""
+        p = wp.tid()
+        world = p // params.particles_per_world
+        q = state_in.q[p]
+        dq = state_in.dq[p]
+        inv_dt = 1.0 / step.dt
+        f = wp.vec3(0.0)
+        if wp.static(grid):
+            local = p - world * params.particles_per_world
+            g = grid_world(terms.adjacency, params, world, 1.0)
+            i = local % g.nx
+            j = local // g.nx
+            f = wp.static(forward)(f, g, state_in, p, i, j, q, dq, inv_dt)
+            f = wp.static(backward)(f, g, state_in, p, i, j, q, dq, inv_dt)
         else:
-            q, dq = hold_particle(handles, tid - base, world, q, alpha)
-        q_out[tid] = q
-        dq_out[tid] = dq
+            f = rows_spring_force(terms.adjacency, params, state_in, p, world, q, dq, inv_dt)
+        if wp.static(bending):
+            f += bending_force(terms.bending, params, state_in, p, world, q, dq, inv_dt)
+        if wp.static(aero):
+            # The forces of the substep's start, at its start time.
+            t = substep_start(step, terms.forces.time[0])
+            base = world * params.particles_per_world
+            fa, _jv = aero_vertex_force(terms.forces, world, p - base, base, state_in.q, state_in.dq, inv_dt, t)
+            f += fa
+        q, dq = move_particle(params, colliders, handles, step, p, world, q, dq, f)
+        state_out.q[p] = q
+        state_out.dq[p] = dq
 
     _KERNELS[key] = step_gather
     return step_gather
 
 
+# ------------------------------------------------------------------------------------------------------------
+# The stages of the atomic and serial substeps. Each runs elements [lo, hi) of its own index space (SPRINGS:
+# every world's springs; TRIANGLES: every world's cloth triangles, world by world; PARTICLES: every particle).
+
+SPRINGS, TRIANGLES, PARTICLES = 0, 1, 2
+
+STAGE_ARGS = "terms, params, colliders, handles, state_in, step, f_acc, state_out, lo, hi"
+"""Every stage's arguments: in ``terms: ForceTerms, params: Params, colliders: Colliders, handles: Handles,
+state_in: Motion, step: Step``; the force accumulator ``f_acc`` (added to, or consumed and cleared); out
+``state_out: Motion``; the elements ``lo: int, hi: int``."""
+
+
+class Stage(NamedTuple):
+    """One stage of a substep: a function of :data:`STAGE_ARGS` and the index space it runs over."""
+
+    func: object
+    space: int
+
+
 @wp.func
-def add_aero_forces(
-    forces: Forces,
-    world: int,
-    base: int,
-    q_in: wp.array[wp.vec3],
-    dq_in: wp.array[wp.vec3],
-    inv_dt: float,
-    t: float,
-    f: wp.array[wp.vec3],
-):
-    """The serial frame's aerodynamic forces of ``world``: each triangle once, a third to each of its vertices
-    (the gather kernel's forces, summed in another order)."""
-    if wp.length_sq(forces.wind[world]) == 0.0:
-        return 0
-    for k in range(forces.triangles_per_world):
-        tri = forces.tri[k]
-        a = base + tri[0]
-        b = base + tri[1]
-        c = base + tri[2]
-        fv = aero_triangle_force(
-            forces, world, q_in[a], q_in[b], q_in[c], dq_in[a] * inv_dt, dq_in[b] * inv_dt, dq_in[c] * inv_dt, t
-        )
-        third = fv / 3.0
-        wp.atomic_add(f, a, third)
-        wp.atomic_add(f, b, third)
-        wp.atomic_add(f, c, third)
+def stage_sizes(terms: ForceTerms, params: Params, state_in: Motion):
+    """The element count of each index space (``SPRINGS``, ``TRIANGLES``, ``PARTICLES``)."""
+    worlds = state_in.q.shape[0] // params.particles_per_world
+    return wp.vec3i(terms.springs.indices.shape[0], terms.forces.triangles_per_world * worlds, state_in.q.shape[0])
+
+
+def stage_sizes_host(terms, state_in, particles_per_world: int) -> tuple[int, int, int]:
+    """:func:`stage_sizes` on the host, for the launches' dimensions."""
+    particles = state_in.q.shape[0]
+    worlds = particles // particles_per_world
+    return terms.springs.indices.shape[0], terms.forces.triangles_per_world * worlds, particles
+
+
+@wp.func(inline=True)
+def spring_stage(
+    terms: ForceTerms, params: Params, colliders: Colliders, handles: Handles, state_in: Motion, step: Step,
+    f_acc: wp.array[wp.vec3], state_out: Motion, lo: int, hi: int,
+):  # fmt: skip
+    """Springs ``[lo, hi)`` of ``terms.springs``: each one's force added to both its particles' entries of
+    ``f_acc`` (on the CPU device an "atomic" add is a plain in-place add: cheaper than load, add, store)."""
+    inv_dt = 1.0 / step.dt
+    for s in range(lo, hi):
+        ij = terms.springs.indices[s]
+        i = ij[0]
+        j = ij[1]
+        relative = state_in.dq[i] - state_in.dq[j]
+        kd = terms.springs.kd[s] * inv_dt
+        t = spring_tension(state_in.q[i], state_in.q[j], relative, terms.springs.rest[s], terms.springs.ke[s], kd)
+        wp.atomic_add(f_acc, j, t)
+        wp.atomic_sub(f_acc, i, t)
     return 0
 
 
-def _serial_grid_substep(kinds: int, bending: bool, aero: bool):
-    """The serial frame's substep of grid worlds, with ``kinds`` spring directions (6, or 4 without bend
-    springs), with the bending operator or without, with the aerodynamic force or without (fixed when compiled)."""
-    walk = GRID_WALKS[(1, True, kinds)]
-
-    def grid_substep(
-        adjacency: Adjacency,
-        springs: SpringList,
-        bend: Bending,
-        params: Params,
-        colliders: Colliders,
-        handles: Handles,
-        forces: Forces,
-        q_in: wp.array[wp.vec3],
-        dq_in: wp.array[wp.vec3],
-        f: wp.array[wp.vec3],
-        alpha: float,
-        frame_dt: float,
-        dt: float,
-        q_out: wp.array[wp.vec3],
-        dq_out: wp.array[wp.vec3],
-    ):
-        """A substep of grid worlds in one pass (``springs`` unused: both substeps have one signature), particle by
-        particle: the springs where the particle comes
-        first, with its own state loaded once for all of them and no spring lists read; its other springs
-        belong to particles before it, so its force is then complete and it is integrated and collided at
-        once, while its state is still in registers."""
-        nx = adjacency.grid_nx
-        ny = adjacency.grid_ny
-        rest = adjacency.grid_rest
-        inv_dt = 1.0 / dt
-        ppw = params.particles_per_world
-        for world in range(q_in.shape[0] // ppw):
-            # kd / dt per kind: the relative displacement then needs no division by the substep, spring by spring.
-            mb = world * params.materials_per_world
-            coef = grid_material(params.material_ke, params.material_kd, adjacency.grid_material, mb, inv_dt)
-            gravity = params.gravity[world]
-            drag = params.drag[world]
-            base = world * ppw
-            if wp.static(aero):
-                add_aero_forces(forces, world, base, q_in, dq_in, inv_dt, forces.time[0] + alpha * frame_dt - dt, f)
-            p = base
-            for j in range(ny):
-                for i in range(nx):
-                    q = q_in[p]
-                    dq = dq_in[p]
-                    fp = wp.static(walk)(wp.vec3(0.0), q_in, dq_in, p, i, j, nx, ny, q, dq, rest, coef, 1.0, f)
-                    w = params.inv_mass[p]
-                    if w == 0.0:
-                        q, dq = hold_particle(handles, p - base, world, q, alpha)
-                        q_out[p] = q
-                        dq_out[p] = dq
-                    else:
-                        if wp.static(bending):
-                            cb = world * params.cloths_per_world
-                            ke, kd = params.bend_ke, params.bend_kd
-                            fp += bending_force(bend, ke, kd, q_in, dq_in, p - base, base, cb, q, dq, inv_dt)
-                        r = params.radius[p]
-                        q, dq = advance_and_collide(
-                            q, dq, f[p] + fp, w, gravity, drag, r, colliders, p, world, alpha, frame_dt, dt
-                        )
-                        q_out[p] = q
-                        dq_out[p] = dq
-                    f[p] = wp.vec3(0.0)
-                    p += 1
-        return 0
-
-    name = f"serial_grid_substep_{kinds}{'_bending' if bending else ''}{'_aero' if aero else ''}"
-    return wp.func(grid_substep, name=name)
+@wp.func(inline=True)
+def aero_stage(
+    terms: ForceTerms, params: Params, colliders: Colliders, handles: Handles, state_in: Motion, step: Step,
+    f_acc: wp.array[wp.vec3], state_out: Motion, lo: int, hi: int,
+):  # fmt: skip
+    """Triangles ``[lo, hi)`` (world-major) of a world with wind: a third of each one's aerodynamic force at the
+    substep's start added to each of its vertices' entries of ``f_acc``."""
+    inv_dt = 1.0 / step.dt
+    t = substep_start(step, terms.forces.time[0])
+    per_world = terms.forces.triangles_per_world
+    for k in range(lo, hi):
+        world = k // per_world
+        if wp.length_sq(terms.forces.wind[world]) > 0.0:
+            base = world * params.particles_per_world
+            tri = k - world * per_world
+            scatter_triangle_force(terms.forces, world, base, tri, state_in.q, state_in.dq, inv_dt, t, f_acc)
+    return 0
 
 
-def _serial_springs_substep(bending: bool, aero: bool):
-    """The serial frame's substep of any topology, spring by spring, with the bending operator or without, with the
-    aerodynamic force or without."""
+def particle_stage(grid: bool, kinds: int = 6, bending: bool = False):
+    """The stage that finishes a substep particle by particle: its own forces (with ``grid``, those of its grid
+    springs to the particles after it, ``kinds`` of them, each handed to the other particle's entry of ``f_acc``
+    too; with ``bending``, the bending operator's) and what ``f_acc`` holds for it, then :func:`move_particle`;
+    ``f_acc`` is consumed (its entry cleared for the next substep). With ``grid`` the particles must come in
+    order, in one thread."""
+    key = ("particles", grid, kinds, bending)
+    if key in _KERNELS:
+        return _KERNELS[key]
+    scatter = GRID_SCATTER[kinds]
 
-    def springs_substep(
-        adjacency: Adjacency,
-        springs: SpringList,
-        bend: Bending,
-        params: Params,
-        colliders: Colliders,
-        handles: Handles,
-        forces: Forces,
-        q_in: wp.array[wp.vec3],
-        dq_in: wp.array[wp.vec3],
-        f: wp.array[wp.vec3],
-        alpha: float,
-        frame_dt: float,
-        dt: float,
-        q_out: wp.array[wp.vec3],
-        dq_out: wp.array[wp.vec3],
-    ):
-        """A substep spring by spring, then particle by particle (any topology; ``adjacency`` unused)."""
-        inv_dt = 1.0 / dt
-        for s in range(springs.indices.shape[0]):
-            ij = springs.indices[s]
-            i = ij[0]
-            j = ij[1]
-            t = spring_tension(
-                q_in[i], q_in[j], dq_in[i] - dq_in[j], springs.rest[s], springs.ke[s], springs.kd[s] * inv_dt
-            )
-            # On the CPU device an "atomic" add is a plain in-place add: cheaper than load, add, store.
-            wp.atomic_add(f, j, t)
-            wp.atomic_sub(f, i, t)
-        ppw = params.particles_per_world
-        if wp.static(aero):
-            for world in range(q_in.shape[0] // ppw):
-                add_aero_forces(
-                    forces, world, world * ppw, q_in, dq_in, inv_dt, forces.time[0] + alpha * frame_dt - dt, f
-                )
-        for i in range(q_in.shape[0]):
-            w = params.inv_mass[i]
-            if w == 0.0:
-                world = i // ppw
-                q, dq = hold_particle(handles, i - world * ppw, world, q_in[i], alpha)
-                q_out[i] = q
-                dq_out[i] = dq
-            else:
-                world = i // ppw
-                q = q_in[i]
-                dq = dq_in[i]
-                fi = f[i]
+    def particles(
+        terms: ForceTerms, params: Params, colliders: Colliders, handles: Handles, state_in: Motion, step: Step,
+        f_acc: wp.array[wp.vec3], state_out: Motion, lo: int, hi: int,
+    ):  # fmt: skip
+        inv_dt = 1.0 / step.dt
+        per_world = params.particles_per_world
+        for world in range(lo // per_world, (hi - 1) // per_world + 1):
+            base = world * per_world
+            first = wp.max(lo, base)
+            if wp.static(grid):
+                # kd / dt per kind: the relative displacement then needs no division by the substep, spring by spring.
+                g = grid_world(terms.adjacency, params, world, inv_dt)
+                i = (first - base) % g.nx
+                j = (first - base) // g.nx
+            for p in range(first, wp.min(hi, base + per_world)):
+                q = state_in.q[p]
+                dq = state_in.dq[p]
+                f = wp.vec3(0.0)
+                if wp.static(grid):
+                    f = wp.static(scatter)(f, g, state_in, p, i, j, q, dq, f_acc)
+                    i += 1
+                    if i == g.nx:
+                        i = 0
+                        j += 1
                 if wp.static(bending):
-                    cb = world * params.cloths_per_world
-                    ke, kd = params.bend_ke, params.bend_kd
-                    fi += bending_force(bend, ke, kd, q_in, dq_in, i - world * ppw, world * ppw, cb, q, dq, inv_dt)
-                g = params.gravity[world]
-                drag = params.drag[world]
-                r = params.radius[i]
-                q, dq = advance_and_collide(q, dq, fi, w, g, drag, r, colliders, i, world, alpha, frame_dt, dt)
-                q_out[i] = q
-                dq_out[i] = dq
-            f[i] = wp.vec3(0.0)
+                    f += bending_force(terms.bending, params, state_in, p, world, q, dq, inv_dt)
+                q, dq = move_particle(params, colliders, handles, step, p, world, q, dq, f_acc[p] + f)
+                state_out.q[p] = q
+                state_out.dq[p] = dq
+                f_acc[p] = wp.vec3(0.0)
         return 0
 
-    return wp.func(
-        springs_substep, name=f"serial_springs_substep{'_bending' if bending else ''}{'_aero' if aero else ''}"
+    name = f"particle_stage{f'_grid{kinds}' if grid else ''}{'_bending' if bending else ''}"
+    _KERNELS[key] = func = wp.func(particles, name=name, inline=True)
+    return func
+
+
+@wp.func(inline=True)
+def no_stage(
+    terms: ForceTerms, params: Params, colliders: Colliders, handles: Handles, state_in: Motion, step: Step,
+    f_acc: wp.array[wp.vec3], state_out: Motion, lo: int, hi: int,
+):  # fmt: skip
+    """The stage of a force term a variant leaves out: nothing."""
+    return 0
+
+
+def substep_stages(layout: str, bend_springs: bool = True, bending: bool = False, aero: bool = False) -> tuple:
+    """A substep's three stages, in order: the springs' forces, the wind's, the particles (:func:`particle_stage`),
+    for springs read as ``layout`` (``"springs"``: the lists; ``"grid"``: the grid walk of the particle stage, with or
+    without ``bend_springs``: no spring stage), with the bending operator or without, with the wind's force or without
+    (``no_stage`` where a variant leaves one out)."""
+    grid = layout == "grid"
+    return (
+        Stage(no_stage if grid else spring_stage, SPRINGS),
+        Stage(aero_stage if aero else no_stage, TRIANGLES),
+        Stage(particle_stage(grid, 6 if bend_springs else 4, bending), PARTICLES),
     )
 
 
+def _serial_substep(stages: tuple):
+    """A substep of the three ``stages`` (:func:`substep_stages`), each over all its elements in turn (one thread).
+    Each is named by a ``wp.static`` of its own (none in a loop), so that the module's hash covers its code."""
+    forces, wind, particles = stages
+
+    def substep(
+        terms: ForceTerms, params: Params, colliders: Colliders, handles: Handles, state_in: Motion, step: Step,
+        f_acc: wp.array[wp.vec3], state_out: Motion,
+    ):  # fmt: skip
+        n = stage_sizes(terms, params, state_in)
+        wp.static(forces.func)(
+            terms, params, colliders, handles, state_in, step, f_acc, state_out, 0, n[wp.static(forces.space)]
+        )
+        wp.static(wind.func)(
+            terms, params, colliders, handles, state_in, step, f_acc, state_out, 0, n[wp.static(wind.space)]
+        )
+        wp.static(particles.func)(
+            terms, params, colliders, handles, state_in, step, f_acc, state_out, 0, n[wp.static(particles.space)]
+        )
+        return 0
+
+    return wp.func(substep, name="serial_substep_" + "_".join(s.func.key for s in stages), inline=True)
+
+
 def frame_serial_kernel(layout: str, bend_springs: bool = True, bending: bool = False, aero: bool = False):
-    """A whole frame in one CPU launch for springs read as ``layout`` (``"grid"``, with or without
-    ``bend_springs``, or ``"springs"``), with the bending operator or without, with the aerodynamic force or
-    without."""
+    """A whole frame in one CPU launch: every substep's stages (:func:`substep_stages` of the arguments). The two
+    states come as their four arrays (top-level array arguments get the CPU backend's contiguous-stride code)."""
     key = ("serial", layout, bend_springs, bending, aero)
     if key in _KERNELS:
         return _KERNELS[key]
-    if layout == "grid":
-        substep = _serial_grid_substep(6 if bend_springs else 4, bending, aero)
-    else:
-        substep = _serial_springs_substep(bending, aero)
+    substep = _serial_substep(substep_stages(layout, bend_springs, bending, aero))
 
     @wp.kernel(grid_stride=False, module="unique", enable_backward=False)
     def simulate_frame_serial(
-        # Model:
-        adjacency: Adjacency,
-        springs: SpringList,
-        bend: Bending,
-        # Control:
+        # In:
+        terms: ForceTerms,
         params: Params,
         colliders: Colliders,
         handles: Handles,
-        forces: Forces,
-        # Scalars:
         substeps: int,
         frame_dt: float,
-        # State in/out: the frame starts in (q_a, dq_a); odd substeps write (q_b, dq_b), even ones (q_a, dq_a).
+        # In/out: the frame starts in (q_a, dq_a); even substeps write (q_b, dq_b), odd ones (q_a, dq_a).
         q_a: wp.array[wp.vec3],
         dq_a: wp.array[wp.vec3],
         q_b: wp.array[wp.vec3],
         dq_b: wp.array[wp.vec3],
-        f: wp.array[wp.vec3],
+        # Accumulator (zero between substeps):
+        f_acc: wp.array[wp.vec3],
     ):
-        dt = frame_dt / float(substeps)
+        step = Step()
+        step.frame_dt = frame_dt
+        step.dt = frame_dt / float(substeps)
         for k in range(substeps):
-            alpha = float(k + 1) / float(substeps)
+            step.alpha = float(k + 1) / float(substeps)
+            # One call of the substep, its buffers swapped by parity: a second call would double the kernel, and the
+            # collision code, inlined into a single call, would then be called, its structs copied, per particle.
+            state_in = Motion()
+            state_out = Motion()
             if k % 2 == 0:
-                wp.static(substep)(
-                    adjacency, springs, bend, params, colliders, handles, forces, q_a, dq_a, f, alpha, frame_dt, dt,
-                    q_b, dq_b,
-                )  # fmt: skip
+                state_in.q = q_a
+                state_in.dq = dq_a
+                state_out.q = q_b
+                state_out.dq = dq_b
             else:
-                wp.static(substep)(
-                    adjacency, springs, bend, params, colliders, handles, forces, q_b, dq_b, f, alpha, frame_dt, dt,
-                    q_a, dq_a,
-                )  # fmt: skip
+                state_in.q = q_b
+                state_in.dq = dq_b
+                state_out.q = q_a
+                state_out.dq = dq_a
+            substep(terms, params, colliders, handles, state_in, step, f_acc, state_out)
 
     _KERNELS[key] = simulate_frame_serial
     return simulate_frame_serial
 
 
-def launch_step_gather(kernel, adjacency: Adjacency, bending: Bending, control, state_in, state_out, alpha, dt):
-    """One fused substep of ``kernel`` (a :func:`step_gather_kernel`) from ``state_in`` into ``state_out``;
-    ``alpha``: the substep's end as a fraction of the frame (colliders move linearly over it)."""
-    count = state_in.particle_q.shape[0]
+def stage_kernel(stage: Stage):
+    """The launch of ``stage``: a thread a run of ``chunk`` elements (``count`` in all); one element a thread on CUDA,
+    all in one on the CPU device (which runs a kernel's threads one after the other anyway, so the order and the
+    sums are the same; a thread there copies the kernel's arguments, a few kilobytes, first)."""
+    key = ("stage", stage)
+    if key in _KERNELS:
+        return _KERNELS[key]
+
+    @wp.kernel(grid_stride=False, module="unique", enable_backward=False)
+    def launched_stage(
+        # In:
+        terms: ForceTerms,
+        params: Params,
+        colliders: Colliders,
+        handles: Handles,
+        state_in: Motion,
+        step: Step,
+        count: int,
+        chunk: int,
+        # Accumulator:
+        f_acc: wp.array[wp.vec3],
+        # Out:
+        state_out: Motion,
+    ):
+        lo = wp.tid() * chunk
+        hi = wp.min(lo + chunk, count)
+        wp.static(stage.func)(terms, params, colliders, handles, state_in, step, f_acc, state_out, lo, hi)
+
+    _KERNELS[key] = launched_stage
+    return launched_stage
+
+
+def make_step(alpha: float, frame_dt: float, dt: float) -> Step:
+    step = Step()
+    step.alpha = alpha
+    step.frame_dt = frame_dt
+    step.dt = dt
+    return step
+
+
+def launch_step_gather(kernel, terms: ForceTerms, control, state_in: Motion, step: Step, state_out: Motion):
+    """One fused substep of ``kernel`` (a :func:`step_gather_kernel`) from ``state_in`` into ``state_out``."""
+    count = state_in.q.shape[0]
     if count == 0:
         return
     wp.launch(
         kernel,
         dim=count,
-        inputs=[
-            adjacency,
-            bending,
-            control.params,
-            control.colliders,
-            control.handles,
-            control.forces,
-            state_in.particle_q,
-            state_in.particle_dq,
-            alpha,
-            control.frame_dt,
-            dt,
-        ],
-        outputs=[state_out.particle_q, state_out.particle_dq],
-        device=state_in.particle_q.device,
+        inputs=[terms, control.params, control.colliders, control.handles, state_in, step],
+        outputs=[state_out],
+        device=state_in.q.device,
     )
 
 
-def launch_integrate(control, state_in, particle_f, state_out, alpha: float, dt: float):
-    """Advances ``state_in`` under the forces ``particle_f`` by one substep (ending at fraction ``alpha`` of the
-    frame) into ``state_out``; zeroes them."""
-    count = state_in.particle_q.shape[0]
-    if count == 0:
-        return
-    wp.launch(
-        integrate_verlet,
-        dim=count,
-        inputs=[control.params, control.handles, state_in.particle_q, state_in.particle_dq, particle_f, alpha, dt],
-        outputs=[state_out.particle_q, state_out.particle_dq],
-        device=particle_f.device,
-    )
+def launch_stages(stages: tuple, terms: ForceTerms, control, state_in: Motion, step: Step, f_acc, state_out: Motion):
+    """One substep of ``stages``, a launch a stage (:func:`stage_kernel`), from ``state_in`` into ``state_out``,
+    through the force accumulator ``f_acc`` (zero before, consumed by the last stage)."""
+    sizes = stage_sizes_host(terms, state_in, control.params.particles_per_world)
+    one_thread = not f_acc.device.is_cuda
+    for stage in stages:
+        count = sizes[stage.space]
+        if count == 0 or stage.func is no_stage:
+            continue
+        chunk = count if one_thread else 1
+        wp.launch(
+            stage_kernel(stage),
+            dim=1 if one_thread else count,
+            inputs=[terms, control.params, control.colliders, control.handles, state_in, step, count, chunk],
+            outputs=[f_acc, state_out],
+            device=f_acc.device,
+        )
 
 
-def launch_frame_serial(kernel, adjacency, springs, bending, control, state_a, state_b, particle_f, substeps, frame_dt):
+def launch_frame_serial(kernel, terms: ForceTerms, control, state_a, state_b, f_acc, substeps: int, frame_dt: float):
     """Records (does not run) the launch of ``kernel`` (a :func:`frame_serial_kernel`): a whole frame on the CPU
-    from ``state_a``, using ``state_b`` as the other buffer. Its arguments never change (parameters live in
-    arrays), so it is replayed every frame."""
+    from the state ``state_a``, using the state ``state_b`` as the other buffer. Its arguments never change
+    (parameters live in arrays), so it is replayed every frame."""
     return wp.launch(
         kernel,
         dim=1,
-        inputs=[
-            adjacency,
-            springs,
-            bending,
-            control.params,
-            control.colliders,
-            control.handles,
-            control.forces,
-            substeps,
-            frame_dt,
-            state_a.particle_q,
-            state_a.particle_dq,
-            state_b.particle_q,
-            state_b.particle_dq,
-            particle_f,
-        ],
-        device=particle_f.device,
+        inputs=[terms, control.params, control.colliders, control.handles, substeps, frame_dt],
+        outputs=[state_a.particle_q, state_a.particle_dq, state_b.particle_q, state_b.particle_dq, f_acc],
+        device=f_acc.device,
         record_cmd=True,
     )

@@ -17,16 +17,19 @@ import warp as wp
 
 from cloth_warp import stability
 from cloth_warp.errors import SceneError
-from cloth_warp.kernels import collide, forces, handles, springs, verlet
-from cloth_warp.kernels.collide import launch_collide
-from cloth_warp.kernels.forces import eval_aero
-from cloth_warp.kernels.springs import Adjacency, Bending, SpringList, launch_eval_bending, launch_eval_springs, vec6
+from cloth_warp.kernels import collide
+from cloth_warp.kernels.springs import Adjacency, Bending, Motion, SpringList, launch_eval_bending, vec6
 from cloth_warp.kernels.verlet import (
+    PARTICLES,
+    ForceTerms,
     frame_serial_kernel,
     launch_frame_serial,
-    launch_integrate,
+    launch_stages,
     launch_step_gather,
+    make_step,
+    stage_kernel,
     step_gather_kernel,
+    substep_stages,
 )
 from cloth_warp.solvers.base import Solver, substep_end
 
@@ -118,7 +121,7 @@ class _SpringLists:
 
 class _ExplicitSolver(Solver):
     """What the Verlet solvers share: the bending operator's rows, the force terms compiled in (the wind's once a
-    copy has wind) and the explicit stability limit."""
+    copy has wind), the kernels' views of the states and substeps, and the explicit stability limit."""
 
     def __init__(self, model, control):
         super().__init__(model, control)
@@ -128,6 +131,36 @@ class _ExplicitSolver(Solver):
         self.bend_springs = model.grid is None or model.grid.bend_springs
         self.aero = control.has_wind
         """Whether the aerodynamic force term is compiled in (once it is, it stays: a copy without wind skips it)."""
+        self._motions: dict = {}
+        self._steps: dict = {}
+
+    def _terms(self, adjacency: Adjacency, springs: SpringList, control) -> ForceTerms:
+        """The kernels' :class:`ForceTerms` of this solver's layout (``adjacency`` or ``springs``; the other a
+        placeholder) and ``control``'s wind."""
+        terms = ForceTerms()
+        terms.adjacency = adjacency
+        terms.springs = springs
+        terms.bending = self.bending
+        terms.forces = control.forces
+        return terms
+
+    def motion(self, state) -> Motion:
+        """``state``'s arrays as the kernels take them (made once a state: its arrays never move)."""
+        held = self._motions.get(id(state))
+        if held is None or held[0] is not state:
+            m = Motion()
+            m.q = state.particle_q
+            m.dq = state.particle_dq
+            held = self._motions[id(state)] = (state, m)
+        return held[1]
+
+    def substep(self, substep: int, substeps: int, frame_dt: float, dt: float):
+        """The kernels' :class:`~cloth_warp.kernels.verlet.Step` of substep ``substep`` of ``substeps``."""
+        key = (substep, substeps, frame_dt, dt)
+        step = self._steps.get(key)
+        if step is None:
+            step = self._steps[key] = make_step(substep_end(substep, substeps), frame_dt, dt)
+        return step
 
     def variant(self) -> tuple:
         return (self.aero,)
@@ -153,15 +186,16 @@ class GatherSolver(_ExplicitSolver):
         super().__init__(model, control)
         _check_layout(layout)
         self.layout = "grid" if layout == "auto" and model.grid is not None else "rows"
-        self.adjacency = grid_adjacency(model.device, model.grid) if self.layout == "grid" else rows_adjacency(model)
+        adjacency = grid_adjacency(model.device, model.grid) if self.layout == "grid" else rows_adjacency(model)
+        self.terms = self._terms(adjacency, _SpringLists(model, control, empty=True).lists, control)
         self._compile()
 
     def _compile(self):
         self.kernel = step_gather_kernel(self.layout, self.bend_springs, self.has_bending, self.aero)
 
     def step(self, state_in, state_out, control, contacts, dt, *, substep=0, substeps=1):
-        alpha = substep_end(substep, substeps)
-        launch_step_gather(self.kernel, self.adjacency, self.bending, control, state_in, state_out, alpha, dt)
+        step = self.substep(substep, substeps, control.frame_dt, dt)
+        launch_step_gather(self.kernel, self.terms, control, self.motion(state_in), step, self.motion(state_out))
         self.after_step(state_in, state_out, control, contacts, dt, substep=substep, substeps=substeps)
 
     def kernels(self):
@@ -169,8 +203,9 @@ class GatherSolver(_ExplicitSolver):
 
 
 class AtomicSolver(_ExplicitSolver):
-    """The reference design: one thread a spring accumulates forces with atomics, then integration and
-    collisions run a particle a thread; three launches a substep."""
+    """The reference design: each stage of the substep (the springs, the wind's triangles, the particles) one
+    launch, a thread an element, forces accumulated with atomics (:func:`~cloth_warp.kernels.verlet.substep_stages`,
+    the serial frame's list)."""
 
     name = "atomic"
     deterministic = False
@@ -181,50 +216,30 @@ class AtomicSolver(_ExplicitSolver):
         self.layout = "springs"
         self.control = control
         self.springs = _SpringLists(model, control)
+        self.terms = self._terms(grid_adjacency(model.device, None), self.springs.lists, control)
         self.particle_f = wp.zeros(model.particle_count, dtype=wp.vec3, device=model.device)
-        """Force accumulator [N], zeroed by the integration that consumes it."""
+        """Force accumulator [N]: zero between substeps (the particle stage consumes it)."""
+        self._compile()
+
+    def _compile(self):
+        self.stages = substep_stages(self.layout, bending=self.has_bending, aero=self.aero)
 
     def step(self, state_in, state_out, control, contacts, dt, *, substep=0, substeps=1):
-        alpha = substep_end(substep, substeps)
-        launch_eval_springs(self.springs.lists, state_in, dt, self.particle_f)
-        if self.has_bending:
-            launch_eval_bending(self.bending, control.params, state_in, dt, self.particle_f)
-        if self.aero:
-            self._eval_aero(control, state_in, alpha - 1.0 / substeps, dt)
-        launch_integrate(control, state_in, self.particle_f, state_out, alpha, dt)
-        launch_collide(control, state_out, alpha, control.frame_dt, dt)
+        step = self.substep(substep, substeps, control.frame_dt, dt)
+        motion_in, motion_out = self.motion(state_in), self.motion(state_out)
+        launch_stages(self.stages, self.terms, control, motion_in, step, self.particle_f, motion_out)
         self.after_step(state_in, state_out, control, contacts, dt, substep=substep, substeps=substeps)
-
-    def _eval_aero(self, control, state, alpha0: float, dt: float):
-        count = control.forces.triangles_per_world * self.model.world_count
-        if count == 0:
-            return
-        wp.launch(
-            eval_aero,
-            dim=count,
-            inputs=[
-                control.forces,
-                self.model.particles_per_world,
-                state.particle_q,
-                state.particle_dq,
-                1.0 / dt,
-                alpha0,
-                control.frame_dt,
-            ],  # fmt: skip
-            outputs=[self.particle_f],
-            device=self.device,
-        )
 
     def forces(self, state, dt: float):
         """The spring and bending forces [N] of ``state`` with substep ``dt`` (damping sees ``dq / dt``), and the
-        wind's at the current frame's start, as numpy of shape (particle_count, 3): one evaluation of the reference
-        kernels, nothing integrated."""
+        wind's at the current frame's start, as numpy of shape (particle_count, 3): the substep's force stages
+        (a frame of one substep), nothing integrated."""
         self.particle_f.zero_()
-        launch_eval_springs(self.springs.lists, state, dt, self.particle_f)
+        motion = self.motion(state)
+        forces_only = tuple(s for s in self.stages if s.space != PARTICLES)
+        launch_stages(forces_only, self.terms, self.control, motion, make_step(1.0, dt, dt), self.particle_f, motion)
         if self.has_bending:
-            launch_eval_bending(self.bending, self.control.params, state, dt, self.particle_f)
-        if self.aero:
-            self._eval_aero(self.control, state, 0.0, dt)
+            launch_eval_bending(self.bending, self.control.params, motion, dt, self.particle_f)
         return self.particle_f.numpy()
 
     def parameters_changed(self, control):
@@ -232,7 +247,7 @@ class AtomicSolver(_ExplicitSolver):
         self.springs.update(control)
 
     def kernels(self):
-        return [springs, verlet, collide, handles, forces]
+        return [stage_kernel(s).module for s in self.stages]
 
 
 class SerialSolver(_ExplicitSolver):
@@ -248,9 +263,11 @@ class SerialSolver(_ExplicitSolver):
         grid = self.layout == "grid"
         # A grid's kernel uses the fixed neighbours: the spring lists (24 bytes a spring) are never made,
         # 84 bytes a particle of a 32^2 cloth instead of 221.
-        self.adjacency = grid_adjacency(model.device, model.grid if grid else None)
         self.springs = _SpringLists(model, control, empty=grid)
+        adjacency = grid_adjacency(model.device, model.grid if grid else None)
+        self.terms = self._terms(adjacency, self.springs.lists, control)
         self.particle_f = wp.zeros(model.particle_count, dtype=wp.vec3, device=model.device)
+        """Force accumulator [N]: zero between substeps (the particle stage consumes it)."""
         self._stepper: GatherSolver | None = None
         self.control_prepares = control.prepares_substeps
         """Whether the colliders need work between substeps (animated meshes): the one-launch frame cannot stop."""
@@ -258,8 +275,8 @@ class SerialSolver(_ExplicitSolver):
 
     def _compile(self):
         self.kernel = frame_serial_kernel(self.layout, self.bend_springs, self.has_bending, self.aero)
-        # The recorded frame launch, by (starting state, other state, substeps): packing its arguments (five
-        # structs and five arrays) took 0.14 ms of a 1.4 ms frame at 32^2.
+        # The recorded frame launch, by (starting state, other state, substeps): packing its arguments (four
+        # structs and three arrays) took 0.14 ms of a 1.4 ms frame at 32^2.
         self._launches: dict = {}
 
     def step(self, state_in, state_out, control, contacts, dt, *, substep=0, substeps=1):
@@ -283,16 +300,7 @@ class SerialSolver(_ExplicitSolver):
         launch = self._launches.get(key)
         if launch is None:
             launch = self._launches[key] = launch_frame_serial(
-                self.kernel,
-                self.adjacency,
-                self.springs.lists,
-                self.bending,
-                control,
-                state_a,
-                state_b,
-                self.particle_f,
-                substeps,
-                frame_dt,
+                self.kernel, self.terms, control, state_a, state_b, self.particle_f, substeps, frame_dt
             )
         launch.launch()
         return state_b if substeps % 2 else state_a
