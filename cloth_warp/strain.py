@@ -19,7 +19,16 @@ import numpy as np
 import warp as wp
 
 from cloth_warp.kernels import strain
-from cloth_warp.kernels.strain import StrainEdges, Tethers
+from cloth_warp.kernels.strain import (
+    EDGES,
+    PARTICLES,
+    SWEEP,
+    SWEEP_KERNELS,
+    TETHERS,
+    StrainEdges,
+    StrainLimits,
+    Tethers,
+)
 from cloth_warp.solvers.base import StepPass, substep_end
 
 ROUND_SWEEPS = 4
@@ -51,7 +60,16 @@ class StrainLimit(StepPass):
         self.colors = [(int(a), int(b - a)) for a, b in zip(bounds[:-1], bounds[1:], strict=True) if b > a]
         self.tethers = _tethers(model, d)
         """The long-range tethers (``particles == 0``: none)."""
+        self.limits = StrainLimits()
+        self.limits.edges = e
+        self.limits.tethers = self.tethers
         self.has_colliders = model.colliders_per_world > 0
+        self._ranges = {
+            TETHERS: [(0, self.tethers.particles)] if self.tethers.particles > 0 else [],
+            EDGES: self.colors,
+            PARTICLES: [(0, e.particles)] if self.has_colliders else [],
+        }
+        """Per index space of :data:`~cloth_warp.kernels.strain.SWEEP`, the launches of a sweep: (first, count)."""
         self.serial = not d.is_cuda
         """On the CPU device (one thread) the sweeps and the loop are one launch each (``sweeps_serial``,
         ``converge_serial``: the same bits): a launch there costs about as much as a sweep of a 32^2 cloth."""
@@ -70,33 +88,18 @@ class StrainLimit(StepPass):
 
     def sweep(self, control, state, active=None, alpha: float = 1.0):
         """One sweep of the worlds flagged in ``active`` (default: all), ending out of the colliders (where they
-        are at ``alpha`` of the frame)."""
+        are at ``alpha`` of the frame): the stages of ``SWEEP``, a launch a colour of the edges."""
         active = self.all_worlds if active is None else active
-        if self.tethers.particles > 0:
-            wp.launch(
-                strain.limit_tethers,
-                dim=self.tethers.particles * self.worlds,
-                inputs=[self.tethers, control.params.inv_mass, active],
-                outputs=[state.particle_q, state.particle_dq],
-                device=state.particle_q.device,
-            )
-        for start, count in self.colors:
-            wp.launch(
-                strain.limit_strain_color,
-                dim=count * self.worlds,
-                inputs=[self.edges, start, count, control.params.inv_mass, active],
-                outputs=[state.particle_q, state.particle_dq],
-                device=state.particle_q.device,
-            )
-        if self.has_colliders:
-            p = control.params
-            wp.launch(
-                strain.project_colliders,
-                dim=self.edges.particles * self.worlds,
-                inputs=[control.colliders, self.edges.particles, p.inv_mass, p.radius, alpha, active],
-                outputs=[state.particle_q],
-                device=state.particle_q.device,
-            )
+        args = [self.limits, control.params, control.colliders, alpha, active]
+        for stage, kernel in zip(SWEEP, SWEEP_KERNELS, strict=True):
+            for first, count in self._ranges[stage.space]:
+                wp.launch(
+                    kernel,
+                    dim=count * self.worlds,
+                    inputs=[*args, first, count],
+                    outputs=[state.particle_q, state.particle_dq],
+                    device=state.particle_q.device,
+                )
 
     def _check(self, control, state):
         d = state.particle_q.device
@@ -127,15 +130,11 @@ class StrainLimit(StepPass):
         key = (kind, id(state), id(control))
         launch = self._launches.get(key)
         if launch is None:
-            head = [self.edges, self.edge_count, self.tethers, self.worlds]
-            p = control.params
+            head = [self.limits, control.params, control.colliders, alpha]
             if kind == "sweeps":
-                kernel = strain.sweeps_serial
-                args = [*head, self.sweeps, control.colliders, p.inv_mass, p.radius, alpha]
+                kernel, args = strain.sweeps_serial, [*head, self.sweeps]
             else:
-                kernel = strain.converge_serial
-                args = [*head, ROUND_SWEEPS, self.max_rounds, control.colliders, p.inv_mass, p.radius, alpha]
-                args.append(self.rounds)
+                kernel, args = strain.converge_serial, [*head, ROUND_SWEEPS, self.max_rounds, self.rounds]
             launch = self._launches[key] = wp.launch(
                 kernel, dim=1, inputs=args, outputs=[state.particle_q, state.particle_dq], device=self.rounds.device,
                 record_cmd=True,

@@ -92,34 +92,27 @@ def triangle_particles(forces: Forces, t: int, base: int):
     return base + tri[0], base + tri[1], base + tri[2]
 
 
-@wp.func
-def aero_triangle_force(
-    forces: Forces, world: int, x0: wp.vec3, x1: wp.vec3, x2: wp.vec3, v0: wp.vec3, v1: wp.vec3, v2: wp.vec3, t: float
-):
-    """The aerodynamic force [N] on a triangle (vertices at ``x``, velocities ``v`` [m/s]) at time ``t``: each of
-    its vertices takes a third."""
-    w = wind_at(forces, world, (x0 + x1 + x2) / 3.0, t)
-    u = (v0 + v1 + v2) / 3.0 - w
-    return -(aero_drag_matrix(forces, x0, x1, x2, u) * u)
+@wp.func(inline=True)
+def triangle_in_wind(forces: Forces, world: int, t: int, base: int, x: wp.array[wp.vec3], time: float):
+    """Triangle ``t`` of ``world`` (first particle ``base``) at positions ``x``: its particles, their positions and
+    the wind at its centroid at ``time``."""
+    a, b, c = triangle_particles(forces, t, base)
+    xa = x[a]
+    xb = x[b]
+    xc = x[c]
+    return a, b, c, xa, xb, xc, wind_at(forces, world, (xa + xb + xc) / 3.0, time)
 
 
 @wp.func
 def scatter_triangle_force(
-    forces: Forces,
-    world: int,
-    base: int,
-    tri: int,
-    q: wp.array[wp.vec3],
-    dq: wp.array[wp.vec3],
-    inv_dt: float,
-    t: float,
-    f_acc: wp.array[wp.vec3],
-):
-    """Adds a third of triangle ``tri``'s aerodynamic force at time ``t`` to each of its vertices' entries of
-    ``f_acc`` (``world``, first particle ``base``; velocities ``dq * inv_dt``)."""
-    a, b, c = triangle_particles(forces, tri, base)
-    fv = aero_triangle_force(forces, world, q[a], q[b], q[c], dq[a] * inv_dt, dq[b] * inv_dt, dq[c] * inv_dt, t)
-    third = fv / 3.0
+    forces: Forces, world: int, base: int, tri: int, q: wp.array[wp.vec3], dq: wp.array[wp.vec3], inv_dt: float,
+    t: float, f_acc: wp.array[wp.vec3],
+):  # fmt: skip
+    """The aerodynamic force [N] on triangle ``tri`` of ``world`` (first particle ``base``; velocities ``dq * inv_dt``)
+    at time ``t``, a third of it added to each of its vertices' entries of ``f_acc``."""
+    a, b, c, xa, xb, xc, w = triangle_in_wind(forces, world, tri, base, q, t)
+    u = (dq[a] * inv_dt + dq[b] * inv_dt + dq[c] * inv_dt) / 3.0 - w
+    third = -(aero_drag_matrix(forces, xa, xb, xc, u) * u) / 3.0
     wp.atomic_add(f_acc, a, third)
     wp.atomic_add(f_acc, b, third)
     wp.atomic_add(f_acc, c, third)
@@ -146,11 +139,7 @@ def aero_vertex_force(
     if wp.length_sq(forces.wind[world]) == 0.0:
         return f, jv
     for k in range(forces.vertex_offsets[local], forces.vertex_offsets[local + 1]):
-        a, b, c = triangle_particles(forces, forces.vertex_tri[k], base)
-        xa = q[a]
-        xb = q[b]
-        xc = q[c]
-        w = wind_at(forces, world, (xa + xb + xc) / 3.0, t)
+        a, b, c, xa, xb, xc, w = triangle_in_wind(forces, world, forces.vertex_tri[k], base, q, t)
         u = (dq[a] + dq[b] + dq[c]) * (inv_dt / 3.0) - w
         d = aero_drag_matrix(forces, xa, xb, xc, u)
         f -= (d * u) / 3.0
@@ -185,11 +174,7 @@ def aero_vertex_drag(
         return cmat, b
     i = base + local
     for k in range(forces.vertex_offsets[local], forces.vertex_offsets[local + 1]):
-        a, bb, c = triangle_particles(forces, forces.vertex_tri[k], base)
-        xa = x_n[a]
-        xb = x_n[bb]
-        xc = x_n[c]
-        w = wind_at(forces, world, (xa + xb + xc) / 3.0, t)
+        a, bb, c, xa, xb, xc, w = triangle_in_wind(forces, world, forces.vertex_tri[k], base, x_n, t)
         vsum = (dq_n[a] + dq_n[bb] + dq_n[c]) * inv_dt
         d = aero_drag_matrix(forces, xa, xb, xc, vsum / 3.0 - w)
         # f_i = -(D / 3) ((v_i + v_others) / 3 - w): linear in v_i with matrix D / 9.

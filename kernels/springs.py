@@ -141,15 +141,7 @@ def _grid_gather(sign: int, kinds: int):
     springs), fixed when it is compiled."""
 
     def walk(
-        f: wp.vec3,
-        grid: GridWorld,
-        state_in: Motion,
-        p: int,
-        i: int,
-        j: int,
-        q: wp.vec3,
-        dq: wp.vec3,
-        inv_dt: float,
+        f: wp.vec3, grid: GridWorld, state_in: Motion, p: int, i: int, j: int, q: wp.vec3, dq: wp.vec3, inv_dt: float
     ):
         """``f`` plus the forces on grid particle (i, j), stored at ``p`` with motion ``q, dq``, of its springs to
         these neighbours, added one by one in the order the builder lists them (so that both halves of a gather sum
@@ -170,16 +162,9 @@ def _grid_scatter(kinds: int):
     other particle (the serial CPU frame visits every spring once), ``kinds`` as in ``_grid_gather``."""
 
     def walk(
-        f: wp.vec3,
-        grid: GridWorld,
-        state_in: Motion,
-        p: int,
-        i: int,
-        j: int,
-        q: wp.vec3,
-        dq: wp.vec3,
+        f: wp.vec3, grid: GridWorld, state_in: Motion, p: int, i: int, j: int, q: wp.vec3, dq: wp.vec3,
         f_acc: wp.array[wp.vec3],
-    ):
+    ):  # fmt: skip
         """``f`` plus the forces on grid particle (i, j) of its springs to the neighbours after it; each spring's
         force on the neighbour is added to its entry of the accumulator ``f_acc``. The relative motion is the
         relative displacement (``grid.coef``'s damping has ``1 / dt`` folded in)."""

@@ -7,9 +7,12 @@ velocity past the bound from ``dq``: the stretch goes and its velocity with it, 
 becoming a velocity.
 """
 
+from typing import NamedTuple
+
 import warp as wp
 
 from .collide import Colliders, collider_count, project_out_particle
+from .params import Params
 
 wp.set_module_options({"enable_backward": False})
 
@@ -19,7 +22,9 @@ class StrainEdges:
     """World 0's limited edges sorted by colour; world ``w``'s particles are these plus ``w * particles``."""
 
     a: wp.array[int]
+    """First particle of each edge (world 0's numbering), shape (edge_count,)."""
     b: wp.array[int]
+    """Second particle."""
     rest: wp.array[float]
     """Rest length [m]."""
     limit: wp.array[float]
@@ -77,33 +82,20 @@ def limit_edge(
     return 0
 
 
-@wp.kernel
-def limit_strain_color(
-    edges: StrainEdges,
-    start: int,
-    count: int,
-    inv_mass: wp.array[float],
-    active: wp.array[int],
-    q: wp.array[wp.vec3],
-    dq: wp.array[wp.vec3],
-):
-    tid = wp.tid()
-    world = tid // count
-    if active[world] == 0:
-        return
-    limit_edge(edges, start + tid - world * count, world * edges.particles, inv_mass, q, dq)
-
-
 @wp.struct
 class Tethers:
     """World 0's long-range tethers as compressed rows over its particles (``cloth_warp.builder.tethers``)."""
 
     offsets: wp.array[int]
+    """Row starts, shape (particles + 1,) (one element without tethers)."""
     pin: wp.array[int]
+    """The pinned particle each tether holds to (world 0's numbering)."""
     rest: wp.array[float]
     """Rest-shape distance to the pin [m]."""
     limit: wp.array[float]
+    """Largest stretch of the distance allowed, as ``StrainEdges.limit``."""
     particles: int
+    """Particles per world; 0: no tethers (the sweeps skip them)."""
 
 
 @wp.func
@@ -135,23 +127,6 @@ def limit_tether(
     return 0
 
 
-@wp.kernel
-def limit_tethers(
-    tethers: Tethers,
-    inv_mass: wp.array[float],
-    active: wp.array[int],
-    q: wp.array[wp.vec3],
-    dq: wp.array[wp.vec3],
-):
-    """Every particle's tethers: a pin's whole hanging chain in one pass (pins never move, so the particles are
-    independent)."""
-    tid = wp.tid()
-    world = tid // tethers.particles
-    if active[world] == 0:
-        return
-    limit_tether(tethers, tid - world * tethers.particles, world * tethers.particles, inv_mass, q, dq)
-
-
 @wp.func
 def edge_past(edges: StrainEdges, e: int, base: int, q: wp.array[wp.vec3], inv_mass: wp.array[float]):
     """Whether edge ``e`` can move and is past ``ACTIVE`` times its bound."""
@@ -162,115 +137,185 @@ def edge_past(edges: StrainEdges, e: int, base: int, q: wp.array[wp.vec3], inv_m
 
 
 @wp.func
-def project_particle(colliders: Colliders, p: int, world: int, inv_mass: wp.array[float], radius: wp.array[float],
-                     alpha: float, q: wp.array[wp.vec3]):  # fmt: skip
+def project_particle(colliders: Colliders, p: int, world: int, params: Params, alpha: float, q: wp.array[wp.vec3]):
     """Particle ``p`` moved out of the colliders (a position correction like the sweeps': the velocity into the
     collider is left to the next substep's contact response), so that no correction ends inside one."""
-    if inv_mass[p] > 0.0:
-        q[p] = project_out_particle(colliders, p, q[p], radius[p], world, alpha)
+    if params.inv_mass[p] > 0.0:
+        q[p] = project_out_particle(colliders, p, q[p], params.radius[p], world, alpha)
     return 0
 
 
-@wp.kernel
-def project_colliders(
-    colliders: Colliders,
-    particles: int,
-    inv_mass: wp.array[float],
-    radius: wp.array[float],
-    alpha: float,
-    active: wp.array[int],
-    q: wp.array[wp.vec3],
-):
-    tid = wp.tid()
-    world = tid // particles
-    if active[world] != 0:
-        project_particle(colliders, tid, world, inv_mass, radius, alpha, q)
+@wp.struct
+class StrainLimits:
+    """What the sweeps read of the model (the pass's, made once): the limited edges and the tethers."""
+
+    edges: StrainEdges
+    tethers: Tethers
+
+
+# The stages of a sweep of one world, in order, and the index space each runs over (TETHERS: the particles with
+# tethers, none without; EDGES: the edges, colour by colour; PARTICLES: every particle). Every stage takes the
+# same arguments: in ``limits, params, colliders, alpha``, the world and its elements ``[lo, hi)``, in/out ``q, dq``.
+TETHERS, EDGES, PARTICLES = 0, 1, 2
+
+
+@wp.func
+def tether_stage(
+    limits: StrainLimits, params: Params, colliders: Colliders, alpha: float, world: int, lo: int, hi: int,
+    q: wp.array[wp.vec3], dq: wp.array[wp.vec3],
+):  # fmt: skip
+    """Particles ``[lo, hi)`` of ``world`` pulled back within their tethers (pins never move: independent)."""
+    base = world * limits.edges.particles
+    for i in range(lo, hi):
+        limit_tether(limits.tethers, i, base, params.inv_mass, q, dq)
+    return 0
+
+
+@wp.func
+def edge_stage(
+    limits: StrainLimits, params: Params, colliders: Colliders, alpha: float, world: int, lo: int, hi: int,
+    q: wp.array[wp.vec3], dq: wp.array[wp.vec3],
+):  # fmt: skip
+    """Edges ``[lo, hi)`` of ``world`` pulled back within their bounds, in order (sorted by colour: a colour's
+    edges are independent, so a launch a colour gives the same bits)."""
+    base = world * limits.edges.particles
+    for e in range(lo, hi):
+        limit_edge(limits.edges, e, base, params.inv_mass, q, dq)
+    return 0
+
+
+@wp.func
+def collider_stage(
+    limits: StrainLimits, params: Params, colliders: Colliders, alpha: float, world: int, lo: int, hi: int,
+    q: wp.array[wp.vec3], dq: wp.array[wp.vec3],
+):  # fmt: skip
+    """Particles ``[lo, hi)`` of ``world`` moved out of its colliders (at fraction ``alpha`` of the frame)."""
+    if collider_count(colliders, world) > 0:
+        base = world * limits.edges.particles
+        for i in range(lo, hi):
+            project_particle(colliders, base + i, world, params, alpha, q)
+    return 0
+
+
+class Stage(NamedTuple):
+    """A stage of a sweep and the index space it runs over."""
+
+    func: object
+    space: int
+
+
+SWEEP = (Stage(tether_stage, TETHERS), Stage(edge_stage, EDGES), Stage(collider_stage, PARTICLES))
+"""A sweep of a world: the tethers, the edges colour by colour, then out of the colliders."""
+
+
+@wp.func
+def stage_sizes(limits: StrainLimits):
+    """A world's element count of each index space (``TETHERS``, ``EDGES``, ``PARTICLES``)."""
+    return wp.vec3i(limits.tethers.particles, limits.edges.a.shape[0], limits.edges.particles)
+
+
+def _stage_kernel(stage: Stage):
+    """The launch of ``stage`` over the worlds flagged in ``active``: a thread an element of ``[first, first +
+    count)`` (a colour's edges, or all of the stage's) of a world."""
+
+    def sweep_stage(
+        limits: StrainLimits,
+        params: Params,
+        colliders: Colliders,
+        alpha: float,
+        active: wp.array[int],
+        first: int,
+        count: int,
+        # In/out:
+        q: wp.array[wp.vec3],
+        dq: wp.array[wp.vec3],
+    ):
+        tid = wp.tid()
+        world = tid // count
+        if active[world] != 0:
+            k = first + tid - world * count
+            wp.static(stage.func)(limits, params, colliders, alpha, world, k, k + 1, q, dq)
+
+    return wp.kernel(sweep_stage, name=f"sweep_{stage.func.key}")
+
+
+SWEEP_KERNELS = tuple(_stage_kernel(stage) for stage in SWEEP)
+"""The launches of the stages of :data:`SWEEP` (what CUDA runs)."""
+
+_TETHER, _EDGE, _COLLIDER = SWEEP
 
 
 @wp.func
 def sweep_world(
-    edges: StrainEdges,
-    edge_count: int,
-    tethers: Tethers,
-    colliders: Colliders,
-    world: int,
-    inv_mass: wp.array[float],
-    radius: wp.array[float],
-    alpha: float,
-    q: wp.array[wp.vec3],
+    limits: StrainLimits, params: Params, colliders: Colliders, alpha: float, world: int, q: wp.array[wp.vec3],
     dq: wp.array[wp.vec3],
-):
-    """One sweep of one world in one thread, in the parallel launches' order (tethers, the edges colour by colour:
-    they are sorted by colour, and a colour's edges are independent; then out of the colliders), so with the same
-    bits."""
-    base = world * edges.particles
-    for i in range(edges.particles if tethers.particles > 0 else 0):
-        limit_tether(tethers, i, base, inv_mass, q, dq)
-    for e in range(edge_count):
-        limit_edge(edges, e, base, inv_mass, q, dq)
-    if collider_count(colliders, world) > 0:
-        for i in range(edges.particles):
-            project_particle(colliders, base + i, world, inv_mass, radius, alpha, q)
+):  # fmt: skip
+    """One sweep of one world in one thread: :data:`SWEEP`'s stages over all their elements in turn, what the
+    launches do, so with the same bits (each stage named by its own ``wp.static``, none in a loop, so that the
+    module's hash covers its code)."""
+    n = stage_sizes(limits)
+    wp.static(_TETHER.func)(limits, params, colliders, alpha, world, 0, n[wp.static(_TETHER.space)], q, dq)
+    wp.static(_EDGE.func)(limits, params, colliders, alpha, world, 0, n[wp.static(_EDGE.space)], q, dq)
+    wp.static(_COLLIDER.func)(limits, params, colliders, alpha, world, 0, n[wp.static(_COLLIDER.space)], q, dq)
     return 0
 
 
 @wp.kernel
 def sweeps_serial(
-    edges: StrainEdges,
-    edge_count: int,
-    tethers: Tethers,
-    worlds: int,
-    sweeps: int,
+    limits: StrainLimits,
+    params: Params,
     colliders: Colliders,
-    inv_mass: wp.array[float],
-    radius: wp.array[float],
     alpha: float,
+    sweeps: int,
+    # In/out:
     q: wp.array[wp.vec3],
     dq: wp.array[wp.vec3],
 ):
     """``sweeps`` sweeps of every world in one launch (Warp's CPU device runs one thread anyway)."""
-    for world in range(worlds):
+    for world in range(q.shape[0] // limits.edges.particles):
         for _ in range(sweeps):
-            sweep_world(edges, edge_count, tethers, colliders, world, inv_mass, radius, alpha, q, dq)
+            sweep_world(limits, params, colliders, alpha, world, q, dq)
 
 
 @wp.func
-def world_past(edges: StrainEdges, edge_count: int, base: int, q: wp.array[wp.vec3], inv_mass: wp.array[float]):
+def edges_past(edges: StrainEdges, base: int, lo: int, hi: int, q: wp.array[wp.vec3], inv_mass: wp.array[float]):
+    """Whether one of edges ``[lo, hi)`` of the world whose first particle is ``base`` can move and is past
+    ``ACTIVE`` times its bound."""
     past = int(0)  # noqa: UP018 - a Warp variable the loop changes, not a constant
-    for e in range(edge_count):
-        if past == 0 and edge_past(edges, e, base, q, inv_mass):
+    for e in range(lo, hi):
+        if edge_past(edges, e, base, q, inv_mass):
             past = 1
+            break
     return past
 
 
 @wp.kernel
 def converge_serial(
-    edges: StrainEdges,
-    edge_count: int,
-    tethers: Tethers,
-    worlds: int,
+    limits: StrainLimits,
+    params: Params,
+    colliders: Colliders,
+    alpha: float,
     round_sweeps: int,
     max_rounds: int,
-    colliders: Colliders,
-    inv_mass: wp.array[float],
-    radius: wp.array[float],
-    alpha: float,
+    # Counters (rounds of this frame, frames at the cap):
     rounds: wp.array[int],
+    # In/out:
     q: wp.array[wp.vec3],
     dq: wp.array[wp.vec3],
 ):
     """The end-of-frame loop in one launch, world by world: what the parallel loop does to each world (it sweeps a
     world only while that world is past a bound), so with the same bits and counts."""
+    edges = limits.edges
     most = int(0)  # noqa: UP018 - a Warp variable the loop changes, not a constant
     capped = int(0)  # noqa: UP018 - a Warp variable the loop changes, not a constant
-    for world in range(worlds):
+    for world in range(q.shape[0] // edges.particles):
         base = world * edges.particles
-        past = world_past(edges, edge_count, base, q, inv_mass)
+        past = edges_past(edges, base, 0, edges.a.shape[0], q, params.inv_mass)
         r = int(1)  # noqa: UP018 - a Warp variable the loop changes, not a constant
         while past != 0 and r < max_rounds:
             for _ in range(round_sweeps):
-                sweep_world(edges, edge_count, tethers, colliders, world, inv_mass, radius, alpha, q, dq)
-            past = world_past(edges, edge_count, base, q, inv_mass)
+                sweep_world(limits, params, colliders, alpha, world, q, dq)
+            past = edges_past(edges, base, 0, edges.a.shape[0], q, params.inv_mass)
             r += 1
         most = wp.max(most, r)
         if past != 0:
@@ -291,7 +336,8 @@ def find_violation(
     deterministic)."""
     tid = wp.tid()
     world = tid // count
-    if edge_past(edges, tid - world * count, world * edges.particles, q, inv_mass):
+    e = tid - world * count
+    if edges_past(edges, world * edges.particles, e, e + 1, q, inv_mass) != 0:
         wp.atomic_max(violated, world, 1)
 
 

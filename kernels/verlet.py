@@ -124,16 +124,9 @@ def step_gather_kernel(layout: str, bend_springs: bool = True, bending: bool = F
 
     @wp.kernel(grid_stride=False, module="unique", enable_backward=False)
     def step_gather(
-        # In:
-        terms: ForceTerms,
-        params: Params,
-        colliders: Colliders,
-        handles: Handles,
-        state_in: Motion,
-        step: Step,
-        # Out:
-        state_out: Motion,
-    ):
+        terms: ForceTerms, params: Params, colliders: Colliders, handles: Handles, state_in: Motion, step: Step,  # in
+        state_out: Motion,  # out
+    ):  # fmt: skip
         """Particle ``tid``'s substep: the forces of its springs (both ends of each), the bending operator's and
         the wind's, then :func:`move_particle`."""
         p = wp.tid()
@@ -343,21 +336,11 @@ def frame_serial_kernel(layout: str, bend_springs: bool = True, bending: bool = 
 
     @wp.kernel(grid_stride=False, module="unique", enable_backward=False)
     def simulate_frame_serial(
-        # In:
-        terms: ForceTerms,
-        params: Params,
-        colliders: Colliders,
-        handles: Handles,
-        substeps: int,
-        frame_dt: float,
+        terms: ForceTerms, params: Params, colliders: Colliders, handles: Handles, substeps: int, frame_dt: float,  # in
         # In/out: the frame starts in (q_a, dq_a); even substeps write (q_b, dq_b), odd ones (q_a, dq_a).
-        q_a: wp.array[wp.vec3],
-        dq_a: wp.array[wp.vec3],
-        q_b: wp.array[wp.vec3],
-        dq_b: wp.array[wp.vec3],
-        # Accumulator (zero between substeps):
-        f_acc: wp.array[wp.vec3],
-    ):
+        q_a: wp.array[wp.vec3], dq_a: wp.array[wp.vec3], q_b: wp.array[wp.vec3], dq_b: wp.array[wp.vec3],
+        f_acc: wp.array[wp.vec3],  # accumulator, zero between substeps
+    ):  # fmt: skip
         step = Step()
         step.frame_dt = frame_dt
         step.dt = frame_dt / float(substeps)
@@ -393,20 +376,11 @@ def stage_kernel(stage: Stage):
 
     @wp.kernel(grid_stride=False, module="unique", enable_backward=False)
     def launched_stage(
-        # In:
-        terms: ForceTerms,
-        params: Params,
-        colliders: Colliders,
-        handles: Handles,
-        state_in: Motion,
-        step: Step,
-        count: int,
-        chunk: int,
-        # Accumulator:
-        f_acc: wp.array[wp.vec3],
-        # Out:
-        state_out: Motion,
-    ):
+        terms: ForceTerms, params: Params, colliders: Colliders, handles: Handles, state_in: Motion, step: Step,  # in
+        count: int, chunk: int,  # the stage's elements, and a thread's
+        f_acc: wp.array[wp.vec3],  # accumulator
+        state_out: Motion,  # out
+    ):  # fmt: skip
         lo = wp.tid() * chunk
         hi = wp.min(lo + chunk, count)
         wp.static(stage.func)(terms, params, colliders, handles, state_in, step, f_acc, state_out, lo, hi)

@@ -1,10 +1,10 @@
-"""Every way of computing a substep gives the same motion: atomic (reference design), gather, serial (CPU),
-and serial (CPU)."""
+"""Every way of computing a substep gives the same motion: atomic (reference design), gather, serial (CPU)."""
 
 import numpy as np
 import pytest
 from helpers import grid_cloth, model_of
 
+import cloth_warp as cw
 from cloth_warp import Plane, SceneError, Simulator, Sphere
 from cloth_warp.solvers.verlet import AtomicSolver
 
@@ -106,3 +106,37 @@ def test_serial_grid_frame_makes_no_spring_lists():
         assert sim.method == "serial"
         assert (sim.solver.springs.lists.indices.shape[0] > 0) == lists
         assert np.abs(sim.positions() - model.initial_q).max() > 1e-3
+
+
+def test_serial_frame_equals_the_stage_launches():
+    """The serial frame (one launch a frame) and the atomic solver (a launch a stage) run the same list of stages,
+    so on the CPU device, whose launches run their threads in order, they give the same bits: spring lists (two
+    cloths a world), the bending operator (a material), wind with gusts, a handle, a sphere and a floor, two worlds.
+    The substep count is a power of two: ``dt`` computed on the host (the launches) and in the kernel (the frame) is
+    then the same float32."""
+
+    def run(method):
+        handle = cw.Handle(name="h", vertices=[[0, 5], [5, 5]], keyframes=[[0.0, [0, 0, 0]], [0.1, [0.05, -0.1, 0]]])
+        cloths = [
+            cw.Cloth(name="a", resolution=(6, 6), size=(0.5, 0.5), center=(0.0, 0.9, 0.0), orientation="xy",
+                     material="cotton", handles=[handle], thickness=0.01),
+            cw.Cloth(name="b", resolution=(5, 4), size=(0.4, 0.3), center=(0.1, 1.3, 0.1), pin="corners",
+                     thickness=0.01),
+        ]  # fmt: skip
+        scene = cw.Scene(
+            simulation=cw.Simulation(fps=60, substeps=128, wind=(0.5, 0.0, -3.0), turbulence=0.3, drag=0.2),
+            cloths=cloths,
+            spheres=[cw.Sphere(center=(0.0, 0.5, 0.05), radius=0.25, friction=0.4)],
+            planes=[cw.Plane(friction=0.5)],
+        )
+        sim = cw.Simulator.from_scene(scene, device="cpu", worlds=2, method=method)
+        sim.set("simulation.wind", (0.0, 0.0, 0.0), world=1)  # a calm copy beside a windy one
+        sim.step(4)
+        return sim, sim.positions(), sim.velocities(flat=True)
+
+    serial, q_serial, v_serial = run("serial")
+    atomic, q_atomic, v_atomic = run("atomic")
+    assert serial.solver.layout == atomic.solver.layout == "springs" and serial.solver.fuses_frames(serial.contacts)
+    assert np.abs(q_serial - serial.model.initial_q.reshape(q_serial.shape)).max() > 0.01  # it moved
+    np.testing.assert_array_equal(q_serial, q_atomic)
+    np.testing.assert_array_equal(v_serial, v_atomic)
