@@ -1,6 +1,7 @@
 """Spring forces: the one spring-force formula every method uses, the two ways a particle finds its springs
-(an implicit regular grid, or compressed rows), the per-spring kernel of the reference method, and the
-linearised spring operator of the stability estimate.
+(an implicit regular grid, walked gathering or scattering, or compressed rows), the flat spring lists, the bending
+operator, and the linearised operators of the stability estimate. Kernels and functions take a state's arrays as
+:class:`Motion` and a grid world's constants as :class:`GridWorld`.
 
 The force on particle 1 of a spring is ``F1 = -(ke (|P1-P2| - L) + kd (v1-v2)·d) d`` with
 ``d = (P1-P2)/|P1-P2|``; particle 2 receives ``-F1``. Velocities are not stored: the state keeps the

@@ -2,8 +2,9 @@
 
 - :class:`GatherSolver` (``gather``, the CUDA default): one fused launch a substep, a thread a particle.
 - :class:`SerialSolver` (``serial``, the CPU default): a whole frame in one launch on Warp's one-thread CPU device.
-- :class:`AtomicSolver` (``atomic``, the reference design): per-spring forces with atomics, then integration
-  and collisions, three launches a substep; float sums in thread order, so not deterministic on CUDA.
+- :class:`AtomicSolver` (``atomic``, the reference design): the serial frame's list of stages (the springs' forces
+  with atomics, the wind's, then integration and collisions particle by particle), a launch a stage; float sums in
+  thread order, so not deterministic on CUDA (on the CPU device, the serial frame's bits).
 
 Each reads the springs in the cheapest layout the model allows: a world that is one uniform grid cloth needs no
 spring lists at all (``layout="grid"``); anything else uses compressed rows (gather) or spring lists (serial,
