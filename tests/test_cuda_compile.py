@@ -31,7 +31,7 @@ def kernel_modules() -> list:
 def test_kernel_modules_are_found():
     names = {m.__name__.rsplit(".", 1)[-1] for m in kernel_modules()}
     # Those the solvers and passes launch on CUDA; the CPU's one-thread implicit frames are not among them.
-    assert {"verlet", "springs", "collide", "mesh_query", "implicit", "strain", "self_collide"} <= names, names
+    assert {"springs", "collide", "mesh_query", "implicit", "strain", "self_collide"} <= names, names
     assert "implicit_serial" not in names
 
 
@@ -73,13 +73,16 @@ def register_counts(cubin: str) -> dict:
 
 @pytest.mark.skipif(90 not in _nvrtc_archs(), reason="this warp-lang build has no NVRTC for sm_90")
 def test_kernels_compile_for_cuda():
-    from cloth_warp.kernels.verlet import frame_serial_kernel, step_gather_kernel
+    from cloth_warp.kernels.verlet import frame_serial_kernel, stage_kernel, step_gather_kernel, substep_stages
 
     modules = kernel_modules()
     # The kernels made by factories, one module per variant (the serial frame is the CPU's, but compiles anywhere).
     variants = [("grid", True, False), ("rows", True, False), ("grid", False, True), ("rows", True, True)]
     modules += [step_gather_kernel(*v).module for v in variants]
     modules += [frame_serial_kernel(layout).module for layout in ("grid", "springs")]
+    # The atomic solver's stages (a module each, made by a factory): springs, wind, particles.
+    stages = {s for layout in ("grid", "springs") for s in substep_stages(layout, bending=True, aero=True)}
+    modules += list({stage_kernel(s).module.name: stage_kernel(s).module for s in stages}.values())
     # Into Warp's kernel cache, under each module's hash, as every kernel: a module compiles once, and again only
     # when it changes (into a temporary folder every module took minutes of NVRTC on each run of the suite).
     cubins = [path for module in modules for path in wp.compile_aot_module(module, arch=90, use_ptx=False)]
