@@ -1,6 +1,7 @@
-"""The multigrid hierarchy of a grid cloth (kernels and the method in ``kernels/multigrid.py``): grids of half the
-resolution down to ``COARSEST`` nodes a side, the bilinear interpolation between them, their colours, and the
-launches of one coarse-grid correction on CUDA (the CPU device runs the same stages in one thread)."""
+"""The multigrid hierarchy of a grid cloth (kernels and the method in ``kernels/multigrid/``): grids of half the
+resolution down to ``COARSEST`` nodes a side, the bilinear interpolation between them, their colours, the
+correction's list of stages, and its launches, a kernel a stage (the CPU device runs the same list in one thread,
+``kernels/multigrid/stages.correction_serial``)."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ import numpy as np
 import warp as wp
 
 from cloth_warp.kernels import multigrid
-from cloth_warp.kernels.multigrid import SLOTS, Hierarchy
+from cloth_warp.kernels.multigrid import FINE, KERNELS, SLOTS, Energy, Hierarchy, schedule
 
 COARSEST = 5
 """A grid with no more nodes than this along either direction is the coarsest."""
@@ -87,6 +88,8 @@ class Multigrid:
         if not sizes:
             # No grid hierarchy: the correction is each cloth's translation (if enabled), on level 0 only.
             _translation_only(h, model, enabled)
+            rows = schedule([], [], True, model.particles_per_world, h.cloths) if h.translation else []
+            self._set_schedule(rows)
             return
         h.vertex_cloth = wp.array(one_i, dtype=int, device=d)
         h.t_sum = wp.zeros((1, 12), dtype=wp.int64, device=d)
@@ -113,7 +116,14 @@ class Multigrid:
             _slots(bending[0], bending[1], n0) if bending is not None else one_i, dtype=int, device=d
         )
         h.limit_slot = wp.array(_slots(*limit_rows, n0) if limit_rows is not None else one_i, dtype=int, device=d)
-        self.nodes = nodes
+        self._set_schedule(schedule(sizes, self.colors, False, model.particles_per_world, h.cloths))
+
+    def _set_schedule(self, rows: list):
+        """The correction's stages, as the launches run them (``self.schedule``) and in ``h.schedule`` for the CPU
+        device's loops."""
+        self.schedule = rows
+        table = np.array(rows, np.int32).reshape(-1, 4)
+        self.hierarchy.schedule = wp.array(table, dtype=int, ndim=2, device=self.device)
 
     @property
     def levels(self) -> int:
@@ -126,61 +136,28 @@ class Multigrid:
 
     def correction(self, solver, control, state_in, alpha: float, dt: float, x):
         """One coarse-grid correction of ``x`` (the solver's iterate) in the worlds still sweeping, as launches
-        (capturable): the stages of ``kernels/multigrid.correction_serial`` in the same order."""
-        h, d, worlds, mg = self.hierarchy, self.device, self.worlds, multigrid
-        active, sweeps = solver.solve.active, solver.solve.sweeps
-        n = solver.model.particle_count
-        head = [
-            h,
-            solver.adjacency,
-            solver.bending,
-            solver.limits,
-            solver.self_contacts,
-            solver.air,
-            control.params,
-            control.colliders,
-            active,
-            sweeps,
-        ]
-        tail = [state_in.particle_q, solver.y, alpha, control.frame_dt, dt, x]
-        if h.translation:
-            wp.launch(mg.translate_fine, dim=n, inputs=[*head[:-1], *tail], device=d)
-            wp.launch(mg.translate_cloths, dim=worlds * h.cloths, inputs=[h, active], device=d)
-        else:
-            self._vcycle(control, head, tail, active, sweeps)
-        wp.launch(mg.propose_fine, dim=n, inputs=[h, solver.self_contacts, control.params, control.colliders, alpha,
-                                                 solver.solve.spacing, active, state_in.particle_q, x,
-                                                 solver.solve.residual], device=d)  # fmt: skip
-        wp.launch(mg.change_fine, dim=n, inputs=[*head[:-1], *tail], device=d)
-        wp.launch(mg.accept_worlds, dim=worlds, inputs=[h, active], device=d)
-        wp.launch(mg.apply_fine, dim=n, inputs=[h, control.params, active, x], device=d)
-
-    def _vcycle(self, control, head, tail, active, sweeps):
-        """Level 1's correction (in ``e``): the fine system (where due, every level's) and one V-cycle."""
-        h, d, worlds, mg = self.hierarchy, self.device, self.worlds, multigrid
-        wp.launch(mg.prepare_fine, dim=self.nodes[0] * worlds, inputs=[*head, *tail], device=d)
-        for l in range(1, self.levels):
-            wp.launch(mg.coarsen_level, dim=self.nodes[l] * worlds,
-                      inputs=[h, control.params, active, sweeps, l, self.nodes[l]], device=d)  # fmt: skip
-        top = self.levels - 1
-        for l in range(1, self.levels):
-            wp.launch(mg.restrict_level, dim=self.nodes[l] * worlds,
-                      inputs=[h, control.params, active, l, self.nodes[l]], device=d)  # fmt: skip
-            if l < top:
-                self._smooth(active, l, backward=False)
-        for k in range(multigrid.COARSEST_SWEEPS):
-            self._smooth(active, top, backward=k % 2 == 1)
-        for l in range(top - 1, 0, -1):
-            wp.launch(mg.prolong_level, dim=self.nodes[l] * worlds, inputs=[h, active, l, self.nodes[l]], device=d)
-            self._smooth(active, l, backward=True)
-
-    def _smooth(self, active, l: int, backward: bool):
-        order = range(8, -1, -1) if backward else range(9)
-        for c in order:
-            start, count = self.colors[l][c]
-            if count:
-                wp.launch(multigrid.smooth_color, dim=count * self.worlds,
-                          inputs=[self.hierarchy, active, l, start, count], device=self.device)  # fmt: skip
+        (capturable): a kernel a row of the schedule, one thread an item of a world."""
+        h, d, worlds = self.hierarchy, self.device, self.worlds
+        energy = Energy()
+        energy.adjacency = solver.adjacency
+        energy.bending = solver.bending
+        energy.limits = solver.limits
+        energy.sc = solver.self_contacts
+        energy.air = solver.air
+        energy.params = control.params
+        energy.colliders = control.colliders
+        energy.x_n = state_in.particle_q
+        energy.y = solver.y
+        energy.alpha = alpha
+        energy.frame_dt = control.frame_dt
+        energy.dt = dt
+        solve = solver.solve
+        for stage, level, start, count in self.schedule:
+            if stage < FINE:
+                inputs = [h, control.params, solve, level, start, count]
+            else:
+                inputs = [h, energy, solve, x, count]
+            wp.launch(KERNELS[stage], dim=count * worlds, inputs=inputs, device=d)
 
 
 def _translation_only(h, model, enabled: bool):

@@ -1,0 +1,258 @@
+"""The correction's line search: each vertex's share of the coarse correction (``propose_vertex``: bounded, kept out
+of the colliders and within the self-contact bounds), the change of the substep's energy for three fractions of it
+(``change_vertex``, summed per world in fixed point), the largest fraction that lowers the energy enough
+(``accept_world``, Armijo), added to the iterate (``apply_vertex``).
+
+Stages (``stages.py``): each over a world's vertices, ``accept_world`` once a world.
+"""
+
+import warp as wp
+from cloth_warp.kernels.collide import collider_count, project_out_particle
+from cloth_warp.kernels.energy import (
+    LIMIT_STIFFNESS,
+    collider_change,
+    contact_band,
+    contact_depth,
+    edge_penalty,
+    limit_change,
+    pair_change,
+    slide_on_contacts,
+    spring_change,
+)
+from cloth_warp.kernels.implicit import Solve
+from cloth_warp.kernels.self_collide import pair_members, planar_bounded
+
+from .hierarchy import (
+    CORRECTION_ARMIJO,
+    ENERGY_UNIT,
+    MAX_CORRECTION,
+    STEPS,
+    Energy,
+    Hierarchy,
+    interpolated,
+    node_index,
+    step_fraction,
+)
+
+# Functions only (see hierarchy.py).
+wp.set_module_options({"enable_backward": False, "max_unroll": 1})
+
+
+@wp.func
+def propose_vertex(h: Hierarchy, en: Energy, solve: Solve, x: wp.array[wp.vec3], world: int, local: int):
+    """Vertex ``local``'s share of the correction (into level 0's ``h.e``): level 1's, interpolated (or its cloth's
+    translation), at most ``MAX_CORRECTION`` of its spacing, never into a collider it was clear of and within its
+    self-contact bounds; the share over the spacing goes into the world's ``solve.residual`` (the sweeps' own
+    residual misses a smooth error: against its stiff neighbours a vertex's local step is small however far the
+    whole cloth is off)."""
+    if solve.active[world] == 0:
+        return 0
+    i = world * en.params.particles_per_world + local
+    row = node_index(h, 0, world, local)
+    h.e[row] = wp.vec3(0.0)
+    if en.params.inv_mass[i] == 0.0:
+        return 0
+    add = wp.vec3(0.0)
+    if h.translation != 0:
+        add = h.t_move[world * h.cloths + h.vertex_cloth[local]]
+    else:
+        n0 = h.n0[0]
+        add = interpolated(h, 1, world, local % n0, local // n0)
+    length = wp.length(add)
+    limit = MAX_CORRECTION * solve.spacing[local]
+    if length > limit:
+        add = add * (limit / length)
+    xi = x[i]
+    x_new = xi + add
+    if collider_count(en.colliders, world) > 0:
+        # A smooth correction moves a vertex as its coarse nodes move, which the free vertices around it pull into
+        # a collider it rests on: in contact it only slides or leaves (else the next sweep undoes it, and the two
+        # cycle); clear of the en.colliders, it never enters a contact band (as a sweep's step).
+        r = en.params.radius[i]
+        if contact_depth(en.colliders, i, xi, r, world, en.alpha) > 0.0:
+            x_new = xi + slide_on_contacts(en.colliders, i, xi, r, world, en.alpha, add)
+        else:
+            x_new = project_out_particle(en.colliders, i, x_new, r + 0.5 * contact_band(r), world, en.alpha)
+    if en.sc.enabled != 0:
+        x_new = planar_bounded(en.sc.topo, en.sc.lists, en.sc.pairs, en.params, en.sc.gamma, i, x_new)
+    wp.atomic_max(solve.residual, world, wp.length(x_new - xi) / solve.spacing[local])
+    h.e[row] = x_new - xi
+    return 0
+
+
+@wp.func
+def add_change(h: Hierarchy, world: int, k: int, value: float):
+    """Adds ``value`` [J] to a world's sum, clamped to the fixed point's range (a step onto a collider's thickness
+    changes the energy by infinity: it must still read as a rise)."""
+    wp.atomic_add(h.change, world, k, wp.int64(wp.clamp(value, -1.0e6, 1.0e6) * ENERGY_UNIT))
+    return 0
+
+
+@wp.func
+def change_vertex(h: Hierarchy, en: Energy, solve: Solve, x: wp.array[wp.vec3], world: int, local: int):
+    """``vertex_change`` of vertex ``local`` where its world still sweeps."""
+    if solve.active[world] != 0:
+        vertex_change(h, en, x, world, local)
+    return 0
+
+
+@wp.func
+def vertex_change(h: Hierarchy, en: Energy, x: wp.array[wp.vec3], world: int, local: int):
+    """Vertex ``local``'s part of the change of the substep's energy when every vertex moves by ``t`` times its
+    share ``e`` of the correction, for each ``t`` of ``STEPS``: its own terms (inertia, bending, colliders, tethers)
+    and those of the springs, limited edges and self-contact pairs it owns (the springs and edges to a later vertex,
+    the pairs whose first member it is), and its part of the slope ``grad . e``; summed per world in fixed point
+    (exact, so the same in any order) into ``h.change``."""
+    x_n = en.x_n
+    dt = en.dt
+    ppw = en.params.particles_per_world
+    base = world * ppw
+    i = base + local
+    w = en.params.inv_mass[i]
+    row = node_index(h, 0, world, local)
+    e = h.e[row]
+    xi = x[i]
+    xni = x_n[i]
+    inv_h = 1.0 / dt
+    if w != 0.0:
+        m_h2 = inv_h * inv_h / w
+        add_change(h, world, STEPS, -wp.dot(h.r[row], e))  # h.r holds -grad
+        g_b = wp.vec3(0.0)
+        he = wp.vec3(0.0)
+        if en.bending.offsets.shape[0] > 1:
+            c = world * en.params.cloths_per_world + en.bending.cloth[local]
+            kb = en.params.bend_ke[c]
+            kb_h = en.params.bend_kd[c] * inv_h
+            for k in range(en.bending.offsets[local], en.bending.offsets[local + 1]):
+                j = base + en.bending.neighbor[k]
+                qij = en.bending.weight[k]
+                g_b += qij * (kb * (x[j] - xi) + kb_h * ((x[j] - x_n[j]) - (xi - xni)))
+                he += (h.e[node_index(h, 0, world, en.bending.neighbor[k])] - e) * (qij * (kb + kb_h))
+        g_i = m_h2 * (xi - en.y[i]) + g_b
+        quad = m_h2 * wp.dot(e, e) + wp.dot(e, he)
+        for k in range(STEPS):
+            t = step_fraction(k)
+            change = t * wp.dot(g_i, e) + 0.5 * t * t * quad
+            if en.air.enabled != 0:
+                ce = en.air.c[i] * e
+                change += t * wp.dot(en.air.c[i] * (xi - xni) * inv_h - en.air.b[i], e) + 0.5 * t * t * inv_h * wp.dot(
+                    e, ce
+                )
+            if collider_count(en.colliders, world) > 0:
+                change += collider_change(en.colliders, i, xi, xi - xni, e * t, en.params.radius[i], 1.0 / w, world,
+                                          en.alpha, en.frame_dt, dt, h.load[i])  # fmt: skip
+            if en.limits.tethers_per_world > 0:
+                tb = world * en.limits.tethers_per_world
+                for q in range(en.limits.tether_offsets[local], en.limits.tether_offsets[local + 1]):
+                    pin = x[base + en.limits.tether_pin[q]]
+                    change += limit_change(xi - pin, e * t, en.limits.tether_rest[q], en.limits.tether_limit[q],
+                                           en.limits.tether_lambda[tb + q], LIMIT_STIFFNESS * m_h2)  # fmt: skip
+            add_change(h, world, k, change)
+    # Springs and limited edges to a later vertex, moving both ends; the pairs it owns.
+    owned_springs_change(h, en, x, world, local)
+    if en.limits.edges_per_world > 0:
+        owned_edges_change(h, en, x, world, local)
+    if en.sc.enabled != 0:
+        owned_pairs_change(h, en, x, world, i)
+    return 0
+
+
+@wp.func
+def owned_springs_change(h: Hierarchy, en: Energy, x: wp.array[wp.vec3], world: int, local: int):
+    """The change of vertex ``local``'s springs to a later vertex, both ends moving by their shares of ``e``."""
+    x_n = en.x_n
+    base = world * en.params.particles_per_world
+    i = base + local
+    e = h.e[node_index(h, 0, world, local)]
+    mb = world * en.params.materials_per_world
+    for k in range(en.adjacency.offsets[local], en.adjacency.offsets[local + 1]):
+        jl = en.adjacency.neighbor[k]
+        if jl > local:
+            j = base + jl
+            mat = mb + en.adjacency.material[k]
+            rel = e - h.e[node_index(h, 0, world, jl)]
+            if wp.length_sq(rel) > 0.0:
+                for q in range(STEPS):
+                    change = spring_change(x[i] - x[j], rel * step_fraction(q), en.adjacency.rest[k],
+                                           wp.length(x_n[i] - x_n[j]), en.params.material_ke[mat],
+                                           en.params.material_kd[mat] * (1.0 / en.dt))  # fmt: skip
+                    add_change(h, world, q, change)
+    return 0
+
+
+@wp.func
+def owned_edges_change(h: Hierarchy, en: Energy, x: wp.array[wp.vec3], world: int, local: int):
+    """The change of vertex ``local``'s limited edges to a later vertex (their augmented Lagrangian terms)."""
+    base = world * en.params.particles_per_world
+    i = base + local
+    e = h.e[node_index(h, 0, world, local)]
+    mb = world * en.params.materials_per_world
+    eb = world * en.limits.edges_per_world
+    w = en.params.inv_mass[i]
+    for k in range(en.limits.offsets[local], en.limits.offsets[local + 1]):
+        jl = en.limits.other[k]
+        if jl > local:
+            j = base + jl
+            ed = en.limits.edge[k]
+            wa = wp.max(w, en.params.inv_mass[j])
+            if wa > 0.0:
+                rel = e - h.e[node_index(h, 0, world, jl)]
+                inv_h = 1.0 / en.dt
+                m_h2e = inv_h * inv_h / wa
+                for q in range(STEPS):
+                    change = limit_change(x[i] - x[j], rel * step_fraction(q), en.limits.edge_rest[ed],
+                                          en.limits.edge_limit[ed], en.limits.edge_lambda[eb + ed],
+                                          edge_penalty(en.limits, en.params, ed, mb, m_h2e))  # fmt: skip
+                    add_change(h, world, q, change)
+    return 0
+
+
+@wp.func
+def owned_pairs_change(h: Hierarchy, en: Energy, x: wp.array[wp.vec3], world: int, i: int):
+    """The change of the self-contact pairs whose first member is particle ``i``, every member moving."""
+    base = world * en.params.particles_per_world
+    for k in range(en.sc.pairs.count[i]):
+        pid = en.sc.pairs.pair[i, k]
+        idx, is_vt = pair_members(en.sc.topo, en.sc.lists, en.sc.pairs, pid)
+        if wp.min(wp.min(idx[0], idx[1]), wp.min(idx[2], idx[3])) == i:
+            e0 = h.e[node_index(h, 0, world, idx[0] - base)]
+            e1 = h.e[node_index(h, 0, world, idx[1] - base)]
+            e2 = h.e[node_index(h, 0, world, idx[2] - base)]
+            e3 = h.e[node_index(h, 0, world, idx[3] - base)]
+            for q in range(STEPS):
+                t = step_fraction(q)
+                change = pair_change(en.sc, en.params, x, en.x_n, en.dt, idx, is_vt, e0 * t, e1 * t, e2 * t, e3 * t)
+                add_change(h, world, q, change)
+    return 0
+
+
+@wp.func
+def accept_world(h: Hierarchy, en: Energy, solve: Solve, x: wp.array[wp.vec3], world: int, item: int):
+    """The largest fraction of the correction that lowers the world's energy enough (Armijo; 0 if none, and in a
+    world that no longer sweeps) into ``h.accepted``; its sums are reset. A smooth correction from the linearised
+    energy can raise the energy where the linearisation fails (contacts, folds), and the sweeps would undo it and
+    the two cycle."""
+    t_ok = float(0.0)  # noqa: UP018 - a Warp variable the loop changes, not a constant
+    if solve.active[world] != 0:
+        slope = float(h.change[world, STEPS]) / ENERGY_UNIT
+        if slope < 0.0:
+            for k in range(STEPS):
+                t = step_fraction(STEPS - 1 - k)
+                if float(h.change[world, STEPS - 1 - k]) / ENERGY_UNIT <= CORRECTION_ARMIJO * t * slope:
+                    t_ok = t
+    h.accepted[world] = t_ok
+    for k in range(STEPS + 1):
+        h.change[world, k] = wp.int64(0)
+    return 0
+
+
+@wp.func
+def apply_vertex(h: Hierarchy, en: Energy, solve: Solve, x: wp.array[wp.vec3], world: int, local: int):
+    """Vertex ``local`` moved by the accepted fraction of its share (``x``)."""
+    if solve.active[world] == 0:
+        return 0
+    t = h.accepted[world]
+    if t > 0.0:
+        i = world * en.params.particles_per_world + local
+        x[i] = x[i] + h.e[node_index(h, 0, world, local)] * t
+    return 0

@@ -1,0 +1,90 @@
+"""The V-cycle on the coarse levels: block Gauss-Seidel in 9 colours, the residual restricted down (``P^T``), the
+correction prolonged up (``P``). Level 0's correction is not solved for (the sweeps smooth it): the V-cycle's result
+is level 1's ``e``, which ``correction.propose_vertex`` interpolates to the vertices.
+
+Stages (``stages.py``), each over a level's nodes: ``restrict_node``, ``smooth_node`` (over one colour's),
+``prolong_node``.
+"""
+
+import warp as wp
+from cloth_warp.kernels.implicit import Solve
+from cloth_warp.kernels.params import Params
+
+from .hierarchy import CENTRE, Hierarchy, fine_weight, fine_window, interpolated, node_index
+
+# Functions only (see hierarchy.py).
+wp.set_module_options({"enable_backward": False, "max_unroll": 1})
+
+
+@wp.func
+def stencil_product(h: Hierarchy, l: int, world: int, local: int, skip_centre: int):
+    """``(A e)`` at node ``local`` of level ``l`` (without the diagonal block when ``skip_centre``)."""
+    n0 = h.n0[l]
+    n1 = h.n1[l]
+    i = local % n0
+    j = local // n0
+    row = node_index(h, l, world, local)
+    base = node_index(h, l, world, 0)
+    out = wp.vec3(0.0)
+    # The slots in order, a stencil row at a time, its bounds checked once: the CPU frame's module unrolls these
+    # loops of 5 (one loop of SLOTS the C++ compiler unrolled or not depending on what it was inlined into).
+    for dj in range(5):
+        bj = j + dj - 2
+        if bj >= 0 and bj < n1:
+            for di in range(5):
+                bi = i + di - 2
+                s = dj * 5 + di
+                if bi >= 0 and bi < n0 and (s != CENTRE or skip_centre == 0):
+                    out += h.a[row, s] * h.e[base + bj * n0 + bi]
+    return out
+
+
+@wp.func
+def smooth_node(h: Hierarchy, params: Params, solve: Solve, l: int, start: int, world: int, item: int):
+    """One block Gauss-Seidel update of node ``color_node[start + item]`` of level ``l`` (``h.e``)."""
+    if solve.active[world] == 0:
+        return 0
+    local = h.color_node[start + item]
+    row = node_index(h, l, world, local)
+    h.e[row] = h.dinv[row] * (h.r[row] - stencil_product(h, l, world, local, 1))
+    return 0
+
+
+@wp.func
+def restrict_node(h: Hierarchy, params: Params, solve: Solve, l: int, start: int, world: int, local: int):
+    """Node ``local`` of level ``l``'s right-hand side (``h.r``): level ``l - 1``'s residual ``r - A e`` restricted
+    (``P^T``); its correction (``h.e``) starts at zero. Level 0's correction is zero (the sweeps smooth it), and its
+    pinned vertices take no part."""
+    if solve.active[world] == 0:
+        return 0
+    f = l - 1
+    nf0 = h.n0[f]
+    ci, cj, window = fine_window(h, l, local)
+    base = world * params.particles_per_world
+    total = wp.vec3(0.0)
+    for aj in range(window[2], window[3]):
+        for ai in range(window[0], window[1]):
+            wa = fine_weight(h, l, ai, aj, ci, cj)
+            a_local = aj * nf0 + ai
+            if wa > 0.0:
+                if f == 0:
+                    if params.inv_mass[base + a_local] != 0.0:
+                        total += h.r[node_index(h, 0, world, a_local)] * wa
+                else:
+                    res = h.r[node_index(h, f, world, a_local)] - stencil_product(h, f, world, a_local, 0)
+                    total += res * wa
+    row = node_index(h, l, world, local)
+    h.r[row] = total
+    h.e[row] = wp.vec3(0.0)
+    return 0
+
+
+@wp.func
+def prolong_node(h: Hierarchy, params: Params, solve: Solve, l: int, start: int, world: int, local: int):
+    """Adds level ``l + 1``'s correction, interpolated, to node ``local`` of level ``l`` (``l >= 1``)."""
+    if solve.active[world] == 0:
+        return 0
+    n0 = h.n0[l]
+    row = node_index(h, l, world, local)
+    h.e[row] = h.e[row] + interpolated(h, l + 1, world, local % n0, local // n0)
+    return 0
