@@ -9,7 +9,7 @@ checks) is large, and a module is compiled whole for each device it is loaded on
 import warp as wp
 
 from .implicit import BEGIN, COLOR, CORRECTION, END, ITERATION, ControlIn, Substep, Sweeps
-from .multigrid import Energy, Hierarchy, correction_serial
+from .multigrid import Hierarchy, correction_serial
 
 # Only the CPU builds this module, so Warp's default unrolling stays (the CUDA modules keep their loops: see
 # kernels/implicit.py); unrolled, the CPU frame ran about 20% faster at 32^2 (7.4 against 9.1 ms a sweep).
@@ -23,10 +23,7 @@ CPU_ONLY = True
 def correction_stage(m: Sweeps, c: ControlIn, s: Substep, h: Hierarchy):
     """The coarse correction in one thread (``correction_serial``), where the cloth has one."""
     if h.levels > 1 or h.translation != 0:
-        energy = Energy(adjacency=m.adjacency, bending=m.bending, limits=m.limits, sc=m.sc, air=m.air,
-                        params=c.params, colliders=c.colliders, x_n=s.x_n, y=s.y, alpha=s.alpha,
-                        frame_dt=s.frame_dt, dt=s.dt)  # fmt: skip
-        correction_serial(h, energy, m.solve, s.x)
+        correction_serial(h, m, c, s)
     return 0
 
 

@@ -9,7 +9,8 @@ import numpy as np
 import warp as wp
 
 from cloth_warp.kernels import multigrid
-from cloth_warp.kernels.multigrid import FINE, KERNELS, SLOTS, Energy, Hierarchy, schedule
+from cloth_warp.kernels.implicit import Substep
+from cloth_warp.kernels.multigrid import FINE, KERNELS, SLOTS, Hierarchy, schedule
 
 COARSEST = 5
 """A grid with no more nodes than this along either direction is the coarsest."""
@@ -138,25 +139,16 @@ class Multigrid:
         """One coarse-grid correction of ``x`` (the solver's iterate) in the worlds still sweeping, as launches
         (capturable): a kernel a row of the schedule, one thread an item of a world."""
         h, d, worlds = self.hierarchy, self.device, self.worlds
-        energy = Energy()
-        energy.adjacency = solver.adjacency
-        energy.bending = solver.bending
-        energy.limits = solver.limits
-        energy.sc = solver.self_contacts
-        energy.air = solver.air
-        energy.params = control.params
-        energy.colliders = control.colliders
-        energy.x_n = state_in.particle_q
-        energy.y = solver.y
-        energy.alpha = alpha
-        energy.frame_dt = control.frame_dt
-        energy.dt = dt
-        solve = solver.solve
+        m, c = solver._sweeps(), solver._control_in(control)
+        s = Substep()
+        s.x_n, s.dq_n, s.y, s.x = state_in.particle_q, state_in.particle_dq, solver.y, x
+        s.dt, s.alpha, s.frame_dt = float(dt), float(alpha), float(control.frame_dt)
+        s.sizes = solver.sizes
         for stage, level, start, count in self.schedule:
             if stage < FINE:
-                inputs = [h, control.params, solve, level, start, count]
+                inputs = [h, c.params, m.solve, level, start, count]
             else:
-                inputs = [h, energy, solve, x, count]
+                inputs = [h, m, c, s, count]
             wp.launch(KERNELS[stage], dim=count * worlds, inputs=inputs, device=d)
 
 

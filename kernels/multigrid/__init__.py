@@ -14,18 +14,18 @@ the correction, which is prolonged and added, each vertex's share at most ``MAX_
 linear model stops being one beyond that). The next sweep smooths what the correction left. A world without a grid
 takes each cloth's best translation instead (the coarsest level of any hierarchy).
 
-The parts: ``hierarchy`` (the constants, the ``Hierarchy`` and ``Energy`` structs, index and interpolation
-helpers), ``assemble`` (the fine, coarse and translation systems), ``vcycle`` (smoothing, restriction,
-prolongation), ``correction`` (the line search over the correction and its update), ``stages`` (the stages in
-order: ``schedule``, and ``correction_serial``, the CPU device's form). This module holds the launched kernels (one
+The parts: ``hierarchy`` (the constants, the ``Hierarchy`` struct, index and interpolation helpers), ``assemble``
+(the fine, coarse and translation systems), ``vcycle`` (smoothing, restriction, prolongation), ``correction`` (the
+line search over the correction and its update), ``stages`` (the stages in order: ``schedule``, and
+``correction_serial``, the CPU device's form). This module holds the launched kernels (one
 a stage, made from the stage's function): the Warp module the solver loads and the CUDA compile test builds.
 """
 
 import warp as wp
-from cloth_warp.kernels.implicit import Solve
+from cloth_warp.kernels.implicit import ControlIn, Solve, Substep, Sweeps
 from cloth_warp.kernels.params import Params
 
-from .hierarchy import COARSEST_SWEEPS, SLOTS, STEPS, Energy, Hierarchy
+from .hierarchy import COARSEST_SWEEPS, SLOTS, STEPS, Hierarchy
 from .stages import FINE, FINE_STAGES, LEVEL_STAGES, correction_serial, schedule
 
 # Loops over constants stay loops (Warp unrolls those up to 16 by default): the line search and the multigrid
@@ -38,7 +38,6 @@ __all__ = [
     "KERNELS",
     "SLOTS",
     "STEPS",
-    "Energy",
     "Hierarchy",
     "correction_serial",
     "schedule",
@@ -59,10 +58,10 @@ def _level_kernel(stage, name: str):
 def _fine_kernel(stage, name: str):
     """The launch of a fine stage: one thread an item of a world (``count``: a world's items)."""
 
-    def launch(h: Hierarchy, energy: Energy, solve: Solve, x: wp.array[wp.vec3], count: int):
+    def launch(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, count: int):
         tid = wp.tid()
         world = tid // count
-        wp.static(stage)(h, energy, solve, x, world, tid - world * count)
+        wp.static(stage)(h, m, c, s, world, tid - world * count)
 
     return wp.kernel(launch, name=name)
 
@@ -82,7 +81,7 @@ KERNELS = (
     *(_fine_kernel(f, name) for f, name in zip(FINE_STAGES, _FINE_NAMES, strict=True)),
 )
 """The kernel of each stage, by its number in a schedule's row (``stages.COARSEN`` ... ``stages.APPLY``): those from
-``stages.FINE`` on take ``(h, energy, solve, x, count)``, the others ``(h, params, solve, level, start, count)``."""
+``stages.FINE`` on take ``(h, m, c, s, count)``, the others ``(h, params, solve, level, start, count)``."""
 # Each kernel by its name too (``prepare_fine``, ``smooth_color``, ...): a module's kernels are its attributes, as
 # tests/test_cuda_compile.py finds the modules to build.
 globals().update({kernel.key: kernel for kernel in KERNELS})

@@ -8,7 +8,7 @@ or cloths; ``coarsen_node`` over a level's nodes.
 
 import warp as wp
 from cloth_warp.kernels.energy import edge_penalty, limit_block, spring_block, vertex_system
-from cloth_warp.kernels.implicit import Solve
+from cloth_warp.kernels.implicit import ControlIn, Solve, Substep, Sweeps
 from cloth_warp.kernels.params import Params
 
 from .hierarchy import (
@@ -16,7 +16,6 @@ from .hierarchy import (
     CENTRE,
     FORCE_UNIT,
     SLOTS,
-    Energy,
     Hierarchy,
     assembles,
     fine_weight,
@@ -31,93 +30,93 @@ wp.set_module_options({"enable_backward": False, "max_unroll": 1})
 
 
 @wp.func
-def couplings(h: Hierarchy, en: Energy, x: wp.array[wp.vec3], world: int, local: int, m_h2: float, row: int):
+def couplings(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int, local: int, m_h2: float, row: int):
     """The Hessian blocks coupling vertex ``local`` to its free neighbours (springs, bending, limited edges; pinned
     neighbours do not move, so their columns drop out): into its stencil row ``row`` of level 0 (``h.a``), or, with
     ``row < 0``, summed and returned (the translation's, ``translation_vertex``)."""
-    base = world * en.params.particles_per_world
+    base = world * c.params.particles_per_world
     i = base + local
-    inv_h = 1.0 / en.dt
-    xi = x[i]
-    xni = en.x_n[i]
-    mb = world * en.params.materials_per_world
+    inv_h = 1.0 / s.dt
+    xi = s.x[i]
+    xni = s.x_n[i]
+    mb = world * c.params.materials_per_world
     total = wp.mat33(0.0)
-    for k in range(en.adjacency.offsets[local], en.adjacency.offsets[local + 1]):
-        j = base + en.adjacency.neighbor[k]
-        if en.params.inv_mass[j] != 0.0:
-            mat = mb + en.adjacency.material[k]
-            _gs, hs = spring_block(xi, x[j], en.adjacency.rest[k], wp.length(xni - en.x_n[j]),
-                                   en.params.material_ke[mat], en.params.material_kd[mat] * inv_h)  # fmt: skip
+    for k in range(m.adjacency.offsets[local], m.adjacency.offsets[local + 1]):
+        j = base + m.adjacency.neighbor[k]
+        if c.params.inv_mass[j] != 0.0:
+            mat = mb + m.adjacency.material[k]
+            _gs, hs = spring_block(xi, s.x[j], m.adjacency.rest[k], wp.length(xni - s.x_n[j]),
+                                   c.params.material_ke[mat], c.params.material_kd[mat] * inv_h)  # fmt: skip
             if row >= 0:
-                s = h.spring_slot[k]
-                h.a[row, s] = h.a[row, s] - hs
+                slot = h.spring_slot[k]
+                h.a[row, slot] = h.a[row, slot] - hs
             else:
                 total -= hs
-    if en.bending.offsets.shape[0] > 1:
-        c = world * en.params.cloths_per_world + en.bending.cloth[local]
-        kb = en.params.bend_ke[c] + en.params.bend_kd[c] * inv_h
-        for k in range(en.bending.offsets[local], en.bending.offsets[local + 1]):
-            if en.params.inv_mass[base + en.bending.neighbor[k]] != 0.0:
-                block = wp.identity(n=3, dtype=float) * (kb * en.bending.weight[k])
+    if m.bending.offsets.shape[0] > 1:
+        cb = world * c.params.cloths_per_world + m.bending.cloth[local]
+        kb = c.params.bend_ke[cb] + c.params.bend_kd[cb] * inv_h
+        for k in range(m.bending.offsets[local], m.bending.offsets[local + 1]):
+            if c.params.inv_mass[base + m.bending.neighbor[k]] != 0.0:
+                block = wp.identity(n=3, dtype=float) * (kb * m.bending.weight[k])
                 if row >= 0:
-                    s = h.bend_slot[k]
-                    h.a[row, s] = h.a[row, s] + block
+                    slot = h.bend_slot[k]
+                    h.a[row, slot] = h.a[row, slot] + block
                 else:
                     total += block
-    if en.limits.edges_per_world > 0:
-        eb = world * en.limits.edges_per_world
-        for k in range(en.limits.offsets[local], en.limits.offsets[local + 1]):
-            j = base + en.limits.other[k]
-            if en.params.inv_mass[j] != 0.0:
-                e = en.limits.edge[k]
-                lam = en.limits.edge_lambda[eb + e]
-                k_al = edge_penalty(en.limits, en.params, e, mb, m_h2)
-                _gl, hl = limit_block(xi, x[j], en.limits.edge_rest[e], en.limits.edge_limit[e], lam, k_al)
+    if m.limits.edges_per_world > 0:
+        eb = world * m.limits.edges_per_world
+        for k in range(m.limits.offsets[local], m.limits.offsets[local + 1]):
+            j = base + m.limits.other[k]
+            if c.params.inv_mass[j] != 0.0:
+                e = m.limits.edge[k]
+                lam = m.limits.edge_lambda[eb + e]
+                k_al = edge_penalty(m.limits, c.params, e, mb, m_h2)
+                _gl, hl = limit_block(xi, s.x[j], m.limits.edge_rest[e], m.limits.edge_limit[e], lam, k_al)
                 if row >= 0:
-                    s = h.limit_slot[k]
-                    h.a[row, s] = h.a[row, s] - hl
+                    slot = h.limit_slot[k]
+                    h.a[row, slot] = h.a[row, slot] - hl
                 else:
                     total -= hl
     return total
 
 
 @wp.func
-def fine_gradient(h: Hierarchy, en: Energy, x: wp.array[wp.vec3], world: int, local: int):
+def fine_gradient(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int, local: int):
     """Vertex ``local``'s block of the energy at ``x`` (``vertex_system``), its ``-grad`` into level 0's ``h.r`` (0 for
     a pinned vertex, which does not move): ``(free, g, H, m / h^2)``."""
-    i = world * en.params.particles_per_world + local
+    i = world * c.params.particles_per_world + local
     row = node_index(h, 0, world, local)
-    w = en.params.inv_mass[i]
+    w = c.params.inv_mass[i]
     if w == 0.0:
         h.r[row] = wp.vec3(0.0)
         return 0, wp.vec3(0.0), wp.mat33(0.0), 0.0
-    m_h2 = 1.0 / (w * en.dt * en.dt)
-    g, hess, _g_q, _h_q, _t, _l = vertex_system(en.adjacency, en.bending, en.limits, en.sc, en.air, en.params,
-                                                en.colliders, en.x_n, en.y, en.alpha, en.frame_dt, en.dt, x, world,
+    m_h2 = 1.0 / (w * s.dt * s.dt)
+    g, hess, _g_q, _h_q, _t, _l = vertex_system(m.adjacency, m.bending, m.limits, m.sc, m.air, c.params,
+                                                c.colliders, s.x_n, s.y, s.alpha, s.frame_dt, s.dt, s.x, world,
                                                 local, m_h2)  # fmt: skip
     h.r[row] = -g
     return 1, g, hess, m_h2
 
 
 @wp.func
-def prepare_vertex(h: Hierarchy, en: Energy, solve: Solve, x: wp.array[wp.vec3], world: int, local: int):
+def prepare_vertex(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int, local: int):
     """Vertex ``local``'s row of the fine system at ``x`` where its world assembles this time (its blocks into
     ``h.a``, columns of pinned vertices dropped, a pinned vertex's row the identity), and its ``-grad`` into ``h.r``
     (the blocks kept from their last assembly otherwise)."""
-    if solve.active[world] == 0:
+    if m.solve.active[world] == 0:
         return 0
-    if assembles(solve.sweeps, world):
+    if assembles(m.solve.sweeps, world):
         row = node_index(h, 0, world, local)
-        for s in range(SLOTS):
-            h.a[row, s] = wp.mat33(0.0)
-        free, _g, hess, m_h2 = fine_gradient(h, en, x, world, local)
+        for slot in range(SLOTS):
+            h.a[row, slot] = wp.mat33(0.0)
+        free, _g, hess, m_h2 = fine_gradient(h, m, c, s, world, local)
         if free == 0:
             h.a[row, CENTRE] = wp.identity(n=3, dtype=float)
         else:
             h.a[row, CENTRE] = hess
-            couplings(h, en, x, world, local, m_h2, row)
+            couplings(h, m, c, s, world, local, m_h2, row)
     else:
-        fine_gradient(h, en, x, world, local)
+        fine_gradient(h, m, c, s, world, local)
     return 0
 
 
@@ -164,40 +163,40 @@ def coarsen_node(h: Hierarchy, params: Params, solve: Solve, l: int, start: int,
 
 
 @wp.func
-def translation_vertex(h: Hierarchy, en: Energy, solve: Solve, x: wp.array[wp.vec3], world: int, local: int):
+def translation_vertex(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int, local: int):
     """Vertex ``local``'s share of its cloth's translation system (``P^T A P`` and ``P^T r`` with ``P`` moving every
     free vertex of the cloth alike): its diagonal block plus its couplings to free neighbours (springs between two of
     them do not stretch under a translation), and its ``-grad``, into the cloth's sums ``h.t_sum`` (its ``-grad``
     into ``h.r`` too)."""
-    if solve.active[world] == 0:
+    if m.solve.active[world] == 0:
         return 0
-    free, g, hess, m_h2 = fine_gradient(h, en, x, world, local)
+    free, g, hess, m_h2 = fine_gradient(h, m, c, s, world, local)
     if free != 0:
-        block = hess + couplings(h, en, x, world, local, m_h2, -1)
-        c = world * h.cloths + h.vertex_cloth[local]
+        block = hess + couplings(h, m, c, s, world, local, m_h2, -1)
+        tc = world * h.cloths + h.vertex_cloth[local]
         for a in range(3):
             for b in range(3):
-                wp.atomic_add(h.t_sum, c, a * 3 + b, wp.int64(block[a, b] * BLOCK_UNIT))
-            wp.atomic_add(h.t_sum, c, 9 + a, wp.int64(-g[a] * FORCE_UNIT))
+                wp.atomic_add(h.t_sum, tc, a * 3 + b, wp.int64(block[a, b] * BLOCK_UNIT))
+            wp.atomic_add(h.t_sum, tc, 9 + a, wp.int64(-g[a] * FORCE_UNIT))
     return 0
 
 
 @wp.func
-def translation_cloth(h: Hierarchy, en: Energy, solve: Solve, x: wp.array[wp.vec3], world: int, cloth: int):
+def translation_cloth(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int, cloth: int):
     """Cloth ``cloth`` of ``world``: its translation (``h.t_move``) from its sums, which are reset."""
-    if solve.active[world] == 0:
+    if m.solve.active[world] == 0:
         return 0
-    c = world * h.cloths + cloth
+    tc = world * h.cloths + cloth
     block = wp.mat33(0.0)
     rhs = wp.vec3(0.0)
     for a in range(3):
         for b in range(3):
-            block[a, b] = float(h.t_sum[c, a * 3 + b]) / BLOCK_UNIT
-        rhs[a] = float(h.t_sum[c, 9 + a]) / FORCE_UNIT
+            block[a, b] = float(h.t_sum[tc, a * 3 + b]) / BLOCK_UNIT
+        rhs[a] = float(h.t_sum[tc, 9 + a]) / FORCE_UNIT
     move = wp.vec3(0.0)
     if wp.abs(wp.determinant(block)) > 1.0e-30:
         move = wp.inverse(block) * rhs
-    h.t_move[c] = move
+    h.t_move[tc] = move
     for k in range(12):
-        h.t_sum[c, k] = wp.int64(0)
+        h.t_sum[tc, k] = wp.int64(0)
     return 0

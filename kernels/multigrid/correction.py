@@ -19,7 +19,7 @@ from cloth_warp.kernels.energy import (
     slide_on_contacts,
     spring_change,
 )
-from cloth_warp.kernels.implicit import Solve
+from cloth_warp.kernels.implicit import ControlIn, Substep, Sweeps
 from cloth_warp.kernels.self_collide import pair_members, planar_bounded
 
 from .hierarchy import (
@@ -27,7 +27,6 @@ from .hierarchy import (
     ENERGY_UNIT,
     MAX_CORRECTION,
     STEPS,
-    Energy,
     Hierarchy,
     interpolated,
     node_index,
@@ -39,18 +38,18 @@ wp.set_module_options({"enable_backward": False, "max_unroll": 1})
 
 
 @wp.func
-def propose_vertex(h: Hierarchy, en: Energy, solve: Solve, x: wp.array[wp.vec3], world: int, local: int):
+def propose_vertex(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int, local: int):
     """Vertex ``local``'s share of the correction (into level 0's ``h.e``): level 1's, interpolated (or its cloth's
     translation), at most ``MAX_CORRECTION`` of its spacing, never into a collider it was clear of and within its
     self-contact bounds; the share over the spacing goes into the world's ``solve.residual`` (the sweeps' own
     residual misses a smooth error: against its stiff neighbours a vertex's local step is small however far the
     whole cloth is off)."""
-    if solve.active[world] == 0:
+    if m.solve.active[world] == 0:
         return 0
-    i = world * en.params.particles_per_world + local
+    i = world * c.params.particles_per_world + local
     row = node_index(h, 0, world, local)
     h.e[row] = wp.vec3(0.0)
-    if en.params.inv_mass[i] == 0.0:
+    if c.params.inv_mass[i] == 0.0:
         return 0
     add = wp.vec3(0.0)
     if h.translation != 0:
@@ -59,23 +58,23 @@ def propose_vertex(h: Hierarchy, en: Energy, solve: Solve, x: wp.array[wp.vec3],
         n0 = h.n0[0]
         add = interpolated(h, 1, world, local % n0, local // n0)
     length = wp.length(add)
-    limit = MAX_CORRECTION * solve.spacing[local]
+    limit = MAX_CORRECTION * m.solve.spacing[local]
     if length > limit:
         add = add * (limit / length)
-    xi = x[i]
+    xi = s.x[i]
     x_new = xi + add
-    if collider_count(en.colliders, world) > 0:
+    if collider_count(c.colliders, world) > 0:
         # A smooth correction moves a vertex as its coarse nodes move, which the free vertices around it pull into
         # a collider it rests on: in contact it only slides or leaves (else the next sweep undoes it, and the two
-        # cycle); clear of the en.colliders, it never enters a contact band (as a sweep's step).
-        r = en.params.radius[i]
-        if contact_depth(en.colliders, i, xi, r, world, en.alpha) > 0.0:
-            x_new = xi + slide_on_contacts(en.colliders, i, xi, r, world, en.alpha, add)
+        # cycle); clear of the colliders, it never enters a contact band (as a sweep's step).
+        r = c.params.radius[i]
+        if contact_depth(c.colliders, i, xi, r, world, s.alpha) > 0.0:
+            x_new = xi + slide_on_contacts(c.colliders, i, xi, r, world, s.alpha, add)
         else:
-            x_new = project_out_particle(en.colliders, i, x_new, r + 0.5 * contact_band(r), world, en.alpha)
-    if en.sc.enabled != 0:
-        x_new = planar_bounded(en.sc.topo, en.sc.lists, en.sc.pairs, en.params, en.sc.gamma, i, x_new)
-    wp.atomic_max(solve.residual, world, wp.length(x_new - xi) / solve.spacing[local])
+            x_new = project_out_particle(c.colliders, i, x_new, r + 0.5 * contact_band(r), world, s.alpha)
+    if m.sc.enabled != 0:
+        x_new = planar_bounded(m.sc.topo, m.sc.lists, m.sc.pairs, c.params, m.sc.gamma, i, x_new)
+    wp.atomic_max(m.solve.residual, world, wp.length(x_new - xi) / m.solve.spacing[local])
     h.e[row] = x_new - xi
     return 0
 
@@ -89,29 +88,29 @@ def add_change(h: Hierarchy, world: int, k: int, value: float):
 
 
 @wp.func
-def change_vertex(h: Hierarchy, en: Energy, solve: Solve, x: wp.array[wp.vec3], world: int, local: int):
+def change_vertex(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int, local: int):
     """``vertex_change`` of vertex ``local`` where its world still sweeps."""
-    if solve.active[world] != 0:
-        vertex_change(h, en, x, world, local)
+    if m.solve.active[world] != 0:
+        vertex_change(h, m, c, s, world, local)
     return 0
 
 
 @wp.func
-def vertex_change(h: Hierarchy, en: Energy, x: wp.array[wp.vec3], world: int, local: int):
+def vertex_change(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int, local: int):
     """Vertex ``local``'s part of the change of the substep's energy when every vertex moves by ``t`` times its
     share ``e`` of the correction, for each ``t`` of ``STEPS``: its own terms (inertia, bending, colliders, tethers)
     and those of the springs, limited edges and self-contact pairs it owns (the springs and edges to a later vertex,
     the pairs whose first member it is), and its part of the slope ``grad . e``; summed per world in fixed point
     (exact, so the same in any order) into ``h.change``."""
-    x_n = en.x_n
-    dt = en.dt
-    ppw = en.params.particles_per_world
+    x_n = s.x_n
+    dt = s.dt
+    ppw = c.params.particles_per_world
     base = world * ppw
     i = base + local
-    w = en.params.inv_mass[i]
+    w = c.params.inv_mass[i]
     row = node_index(h, 0, world, local)
     e = h.e[row]
-    xi = x[i]
+    xi = s.x[i]
     xni = x_n[i]
     inv_h = 1.0 / dt
     if w != 0.0:
@@ -119,101 +118,101 @@ def vertex_change(h: Hierarchy, en: Energy, x: wp.array[wp.vec3], world: int, lo
         add_change(h, world, STEPS, -wp.dot(h.r[row], e))  # h.r holds -grad
         g_b = wp.vec3(0.0)
         he = wp.vec3(0.0)
-        if en.bending.offsets.shape[0] > 1:
-            c = world * en.params.cloths_per_world + en.bending.cloth[local]
-            kb = en.params.bend_ke[c]
-            kb_h = en.params.bend_kd[c] * inv_h
-            for k in range(en.bending.offsets[local], en.bending.offsets[local + 1]):
-                j = base + en.bending.neighbor[k]
-                qij = en.bending.weight[k]
-                g_b += qij * (kb * (x[j] - xi) + kb_h * ((x[j] - x_n[j]) - (xi - xni)))
-                he += (h.e[node_index(h, 0, world, en.bending.neighbor[k])] - e) * (qij * (kb + kb_h))
-        g_i = m_h2 * (xi - en.y[i]) + g_b
+        if m.bending.offsets.shape[0] > 1:
+            cb = world * c.params.cloths_per_world + m.bending.cloth[local]
+            kb = c.params.bend_ke[cb]
+            kb_h = c.params.bend_kd[cb] * inv_h
+            for k in range(m.bending.offsets[local], m.bending.offsets[local + 1]):
+                j = base + m.bending.neighbor[k]
+                qij = m.bending.weight[k]
+                g_b += qij * (kb * (s.x[j] - xi) + kb_h * ((s.x[j] - x_n[j]) - (xi - xni)))
+                he += (h.e[node_index(h, 0, world, m.bending.neighbor[k])] - e) * (qij * (kb + kb_h))
+        g_i = m_h2 * (xi - s.y[i]) + g_b
         quad = m_h2 * wp.dot(e, e) + wp.dot(e, he)
         for k in range(STEPS):
             t = step_fraction(k)
             change = t * wp.dot(g_i, e) + 0.5 * t * t * quad
-            if en.air.enabled != 0:
-                ce = en.air.c[i] * e
-                change += t * wp.dot(en.air.c[i] * (xi - xni) * inv_h - en.air.b[i], e) + 0.5 * t * t * inv_h * wp.dot(
+            if m.air.enabled != 0:
+                ce = m.air.c[i] * e
+                change += t * wp.dot(m.air.c[i] * (xi - xni) * inv_h - m.air.b[i], e) + 0.5 * t * t * inv_h * wp.dot(
                     e, ce
                 )
-            if collider_count(en.colliders, world) > 0:
-                change += collider_change(en.colliders, i, xi, xi - xni, e * t, en.params.radius[i], 1.0 / w, world,
-                                          en.alpha, en.frame_dt, dt, h.load[i])  # fmt: skip
-            if en.limits.tethers_per_world > 0:
-                tb = world * en.limits.tethers_per_world
-                for q in range(en.limits.tether_offsets[local], en.limits.tether_offsets[local + 1]):
-                    pin = x[base + en.limits.tether_pin[q]]
-                    change += limit_change(xi - pin, e * t, en.limits.tether_rest[q], en.limits.tether_limit[q],
-                                           en.limits.tether_lambda[tb + q], LIMIT_STIFFNESS * m_h2)  # fmt: skip
+            if collider_count(c.colliders, world) > 0:
+                change += collider_change(c.colliders, i, xi, xi - xni, e * t, c.params.radius[i], 1.0 / w, world,
+                                          s.alpha, s.frame_dt, dt, h.load[i])  # fmt: skip
+            if m.limits.tethers_per_world > 0:
+                tb = world * m.limits.tethers_per_world
+                for q in range(m.limits.tether_offsets[local], m.limits.tether_offsets[local + 1]):
+                    pin = s.x[base + m.limits.tether_pin[q]]
+                    change += limit_change(xi - pin, e * t, m.limits.tether_rest[q], m.limits.tether_limit[q],
+                                           m.limits.tether_lambda[tb + q], LIMIT_STIFFNESS * m_h2)  # fmt: skip
             add_change(h, world, k, change)
     # Springs and limited edges to a later vertex, moving both ends; the pairs it owns.
-    owned_springs_change(h, en, x, world, local)
-    if en.limits.edges_per_world > 0:
-        owned_edges_change(h, en, x, world, local)
-    if en.sc.enabled != 0:
-        owned_pairs_change(h, en, x, world, i)
+    owned_springs_change(h, m, c, s, world, local)
+    if m.limits.edges_per_world > 0:
+        owned_edges_change(h, m, c, s, world, local)
+    if m.sc.enabled != 0:
+        owned_pairs_change(h, m, c, s, world, i)
     return 0
 
 
 @wp.func
-def owned_springs_change(h: Hierarchy, en: Energy, x: wp.array[wp.vec3], world: int, local: int):
+def owned_springs_change(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int, local: int):
     """The change of vertex ``local``'s springs to a later vertex, both ends moving by their shares of ``e``."""
-    x_n = en.x_n
-    base = world * en.params.particles_per_world
+    x_n = s.x_n
+    base = world * c.params.particles_per_world
     i = base + local
     e = h.e[node_index(h, 0, world, local)]
-    mb = world * en.params.materials_per_world
-    for k in range(en.adjacency.offsets[local], en.adjacency.offsets[local + 1]):
-        jl = en.adjacency.neighbor[k]
+    mb = world * c.params.materials_per_world
+    for k in range(m.adjacency.offsets[local], m.adjacency.offsets[local + 1]):
+        jl = m.adjacency.neighbor[k]
         if jl > local:
             j = base + jl
-            mat = mb + en.adjacency.material[k]
+            mat = mb + m.adjacency.material[k]
             rel = e - h.e[node_index(h, 0, world, jl)]
             if wp.length_sq(rel) > 0.0:
                 for q in range(STEPS):
-                    change = spring_change(x[i] - x[j], rel * step_fraction(q), en.adjacency.rest[k],
-                                           wp.length(x_n[i] - x_n[j]), en.params.material_ke[mat],
-                                           en.params.material_kd[mat] * (1.0 / en.dt))  # fmt: skip
+                    change = spring_change(s.x[i] - s.x[j], rel * step_fraction(q), m.adjacency.rest[k],
+                                           wp.length(x_n[i] - x_n[j]), c.params.material_ke[mat],
+                                           c.params.material_kd[mat] * (1.0 / s.dt))  # fmt: skip
                     add_change(h, world, q, change)
     return 0
 
 
 @wp.func
-def owned_edges_change(h: Hierarchy, en: Energy, x: wp.array[wp.vec3], world: int, local: int):
+def owned_edges_change(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int, local: int):
     """The change of vertex ``local``'s limited edges to a later vertex (their augmented Lagrangian terms)."""
-    base = world * en.params.particles_per_world
+    base = world * c.params.particles_per_world
     i = base + local
     e = h.e[node_index(h, 0, world, local)]
-    mb = world * en.params.materials_per_world
-    eb = world * en.limits.edges_per_world
-    w = en.params.inv_mass[i]
-    for k in range(en.limits.offsets[local], en.limits.offsets[local + 1]):
-        jl = en.limits.other[k]
+    mb = world * c.params.materials_per_world
+    eb = world * m.limits.edges_per_world
+    w = c.params.inv_mass[i]
+    for k in range(m.limits.offsets[local], m.limits.offsets[local + 1]):
+        jl = m.limits.other[k]
         if jl > local:
             j = base + jl
-            ed = en.limits.edge[k]
-            wa = wp.max(w, en.params.inv_mass[j])
+            ed = m.limits.edge[k]
+            wa = wp.max(w, c.params.inv_mass[j])
             if wa > 0.0:
                 rel = e - h.e[node_index(h, 0, world, jl)]
-                inv_h = 1.0 / en.dt
+                inv_h = 1.0 / s.dt
                 m_h2e = inv_h * inv_h / wa
                 for q in range(STEPS):
-                    change = limit_change(x[i] - x[j], rel * step_fraction(q), en.limits.edge_rest[ed],
-                                          en.limits.edge_limit[ed], en.limits.edge_lambda[eb + ed],
-                                          edge_penalty(en.limits, en.params, ed, mb, m_h2e))  # fmt: skip
+                    change = limit_change(s.x[i] - s.x[j], rel * step_fraction(q), m.limits.edge_rest[ed],
+                                          m.limits.edge_limit[ed], m.limits.edge_lambda[eb + ed],
+                                          edge_penalty(m.limits, c.params, ed, mb, m_h2e))  # fmt: skip
                     add_change(h, world, q, change)
     return 0
 
 
 @wp.func
-def owned_pairs_change(h: Hierarchy, en: Energy, x: wp.array[wp.vec3], world: int, i: int):
+def owned_pairs_change(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int, i: int):
     """The change of the self-contact pairs whose first member is particle ``i``, every member moving."""
-    base = world * en.params.particles_per_world
-    for k in range(en.sc.pairs.count[i]):
-        pid = en.sc.pairs.pair[i, k]
-        idx, is_vt = pair_members(en.sc.topo, en.sc.lists, en.sc.pairs, pid)
+    base = world * c.params.particles_per_world
+    for k in range(m.sc.pairs.count[i]):
+        pid = m.sc.pairs.pair[i, k]
+        idx, is_vt = pair_members(m.sc.topo, m.sc.lists, m.sc.pairs, pid)
         if wp.min(wp.min(idx[0], idx[1]), wp.min(idx[2], idx[3])) == i:
             e0 = h.e[node_index(h, 0, world, idx[0] - base)]
             e1 = h.e[node_index(h, 0, world, idx[1] - base)]
@@ -221,19 +220,19 @@ def owned_pairs_change(h: Hierarchy, en: Energy, x: wp.array[wp.vec3], world: in
             e3 = h.e[node_index(h, 0, world, idx[3] - base)]
             for q in range(STEPS):
                 t = step_fraction(q)
-                change = pair_change(en.sc, en.params, x, en.x_n, en.dt, idx, is_vt, e0 * t, e1 * t, e2 * t, e3 * t)
+                change = pair_change(m.sc, c.params, s.x, s.x_n, s.dt, idx, is_vt, e0 * t, e1 * t, e2 * t, e3 * t)
                 add_change(h, world, q, change)
     return 0
 
 
 @wp.func
-def accept_world(h: Hierarchy, en: Energy, solve: Solve, x: wp.array[wp.vec3], world: int, item: int):
+def accept_world(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int, item: int):
     """The largest fraction of the correction that lowers the world's energy enough (Armijo; 0 if none, and in a
     world that no longer sweeps) into ``h.accepted``; its sums are reset. A smooth correction from the linearised
     energy can raise the energy where the linearisation fails (contacts, folds), and the sweeps would undo it and
     the two cycle."""
     t_ok = float(0.0)  # noqa: UP018 - a Warp variable the loop changes, not a constant
-    if solve.active[world] != 0:
+    if m.solve.active[world] != 0:
         slope = float(h.change[world, STEPS]) / ENERGY_UNIT
         if slope < 0.0:
             for k in range(STEPS):
@@ -247,12 +246,12 @@ def accept_world(h: Hierarchy, en: Energy, solve: Solve, x: wp.array[wp.vec3], w
 
 
 @wp.func
-def apply_vertex(h: Hierarchy, en: Energy, solve: Solve, x: wp.array[wp.vec3], world: int, local: int):
+def apply_vertex(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int, local: int):
     """Vertex ``local`` moved by the accepted fraction of its share (``x``)."""
-    if solve.active[world] == 0:
+    if m.solve.active[world] == 0:
         return 0
     t = h.accepted[world]
     if t > 0.0:
-        i = world * en.params.particles_per_world + local
-        x[i] = x[i] + h.e[node_index(h, 0, world, local)] * t
+        i = world * c.params.particles_per_world + local
+        s.x[i] = s.x[i] + h.e[node_index(h, 0, world, local)] * t
     return 0

@@ -1,15 +1,11 @@
 """What every stage of the correction reads: the method's constants, the ``Hierarchy`` (the grids, the maps between
-them and their linear systems, flat over levels and worlds), the substep's energy as one struct (``Energy``), and
-the index and interpolation helpers.
+them and their linear systems, flat over levels and worlds), and the index and interpolation helpers. (The stages
+read the substep's energy from the implicit solver's structs, ``Sweeps``, ``ControlIn`` and ``Substep``.)
 
 Levels are stored flat: level ``l``'s nodes of world ``w`` are ``start[l] + w * nodes(l) + j * n0[l] + i``.
 """
 
 import warp as wp
-from cloth_warp.kernels.collide import Colliders
-from cloth_warp.kernels.energy import Air, Limits, SelfContacts
-from cloth_warp.kernels.params import Params
-from cloth_warp.kernels.springs import Adjacency, Bending
 
 # Functions and structs only (compiled into the package's kernels, and into implicit_serial's one-thread frame, with
 # those modules' options); the option is for any kernel added here (see the package's).
@@ -103,26 +99,6 @@ class Hierarchy:
     """The slot of each bending row entry."""
     limit_slot: wp.array[int]
     """The slot of each limited-edge row entry."""
-
-
-@wp.struct
-class Energy:
-    """The substep's energy as a vertex reads it (``energy.vertex_system``'s inputs but the iterate): the model's
-    terms, the control, the substep's start ``x_n``, its inertial target ``y`` and its times. Read only."""
-
-    adjacency: Adjacency
-    bending: Bending
-    limits: Limits
-    sc: SelfContacts
-    air: Air
-    params: Params
-    colliders: Colliders
-    x_n: wp.array[wp.vec3]
-    y: wp.array[wp.vec3]
-    alpha: float
-    """The substep's end as a fraction of the frame (the colliders' and handles' motion)."""
-    frame_dt: float
-    dt: float
 
 
 @wp.func

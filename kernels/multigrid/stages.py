@@ -5,16 +5,17 @@ same functions in the same order: the same bits.
 
 A stage is a ``@wp.func`` over one item of one world. Level stages (the V-cycle's, on a coarse level) take
 ``(h, params, solve, level, start, world, item)``; fine stages (on the cloth's vertices, or a world's cloths, or the
-world) take ``(h, energy, solve, x, world, item)``. Each skips a world that no longer sweeps (``solve.active``).
+world) take ``(h, m, c, s, world, item)``, the implicit solver's ``Sweeps``, ``ControlIn`` and ``Substep`` (the
+iterate is ``s.x``). Each skips a world that no longer sweeps (``solve.active``).
 """
 
 import warp as wp
-from cloth_warp.kernels.implicit import Solve
+from cloth_warp.kernels.implicit import ControlIn, Solve, Substep, Sweeps
 from cloth_warp.kernels.params import Params
 
 from .assemble import coarsen_node, prepare_vertex, translation_cloth, translation_vertex
 from .correction import accept_world, apply_vertex, change_vertex, propose_vertex
-from .hierarchy import COARSEST_SWEEPS, Energy, Hierarchy
+from .hierarchy import COARSEST_SWEEPS, Hierarchy
 from .vcycle import prolong_node, restrict_node, smooth_node
 
 # Functions only (see hierarchy.py).
@@ -92,10 +93,10 @@ def _fine_rows(stage):
     """A fine stage over every item of every world of a schedule row, in the launch's order (world by world)."""
 
     @wp.func
-    def run(h: Hierarchy, energy: Energy, solve: Solve, x: wp.array[wp.vec3], row: wp.vec4i, worlds: int):
+    def run(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, row: wp.vec4i, worlds: int):
         for world in range(worlds):
             for item in range(row[3]):
-                wp.static(stage)(h, energy, solve, x, world, item)
+                wp.static(stage)(h, m, c, s, world, item)
         return 0
 
     return run
@@ -131,11 +132,11 @@ def _fine_chain(k: int):
     later = _fine_chain(k + 1)
 
     @wp.func
-    def link(h: Hierarchy, energy: Energy, solve: Solve, x: wp.array[wp.vec3], row: wp.vec4i, worlds: int):
+    def link(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, row: wp.vec4i, worlds: int):
         if row[0] == FINE + k:
-            wp.static(rows)(h, energy, solve, x, row, worlds)
+            wp.static(rows)(h, m, c, s, row, worlds)
         else:
-            wp.static(later)(h, energy, solve, x, row, worlds)
+            wp.static(later)(h, m, c, s, row, worlds)
         return 0
 
     return link
@@ -146,14 +147,14 @@ _fine_row = _fine_chain(0)
 
 
 @wp.func
-def correction_serial(h: Hierarchy, energy: Energy, solve: Solve, x: wp.array[wp.vec3]):
-    """One coarse-grid correction of ``x`` in every world still sweeping, in one thread: ``h.schedule``'s rows in
-    order, each stage over every item of every world (the launches' threads, in order)."""
-    worlds = x.shape[0] // energy.params.particles_per_world
+def correction_serial(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep):
+    """One coarse-grid correction of the iterate ``s.x`` in every world still sweeping, in one thread:
+    ``h.schedule``'s rows in order, each stage over every item of every world (the launches' threads, in order)."""
+    worlds = s.x.shape[0] // c.params.particles_per_world
     for r in range(h.schedule.shape[0]):
         row = wp.vec4i(h.schedule[r, 0], h.schedule[r, 1], h.schedule[r, 2], h.schedule[r, 3])
         if row[0] < FINE:
-            _level_row(h, energy.params, solve, row, worlds)
+            _level_row(h, c.params, m.solve, row, worlds)
         else:
-            _fine_row(h, energy, solve, x, row, worlds)
+            _fine_row(h, m, c, s, row, worlds)
     return 0
