@@ -7,9 +7,12 @@ Stages (``stages.py``): each over a world's vertices, ``accept_world`` once a wo
 """
 
 import warp as wp
-from cloth_warp.kernels.collide import collider_count, project_out_particle
+from cloth_warp.kernels.collide import Colliders, collider_count, project_out_particle
 from cloth_warp.kernels.energy import (
     LIMIT_STIFFNESS,
+    Air,
+    Limits,
+    SelfContacts,
     collider_change,
     contact_band,
     contact_depth,
@@ -20,7 +23,9 @@ from cloth_warp.kernels.energy import (
     spring_change,
 )
 from cloth_warp.kernels.implicit import ControlIn, Substep, Sweeps
+from cloth_warp.kernels.params import Params
 from cloth_warp.kernels.self_collide import pair_members, planar_bounded
+from cloth_warp.kernels.springs import Adjacency, Bending
 
 from .hierarchy import (
     CORRECTION_ARMIJO,
@@ -89,25 +94,34 @@ def add_change(h: Hierarchy, world: int, k: int, value: float):
 
 @wp.func
 def change_vertex(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int, local: int):
-    """``vertex_change`` of vertex ``local`` where its world still sweeps."""
-    if m.solve.active[world] != 0:
-        vertex_change(h, m, c, s, world, local)
+    """Vertex ``local``'s part of the change of the substep's energy when every vertex moves by ``t`` times its
+    share ``e`` of the correction, for each ``t`` of ``STEPS``, where its world still sweeps: its own terms
+    (``own_change``) and those of the springs, limited edges and self-contact pairs it owns (the springs and edges to
+    a later vertex, the pairs whose first member it is, both ends moving); summed per world in fixed point (exact,
+    so the same in any order) into ``h.change``. (The parts take the leaf structs: one that is not inlined copies
+    its arguments.)"""
+    if m.solve.active[world] == 0:
+        return 0
+    own_change(h, m.bending, m.limits, m.air, c.params, c.colliders, s, world, local)
+    owned_springs_change(h, m.adjacency, c.params, s, world, local)
+    if m.limits.edges_per_world > 0:
+        owned_edges_change(h, m.limits, c.params, s, world, local)
+    if m.sc.enabled != 0:
+        owned_pairs_change(h, m.sc, c.params, s, world, world * c.params.particles_per_world + local)
     return 0
 
 
 @wp.func
-def vertex_change(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int, local: int):
-    """Vertex ``local``'s part of the change of the substep's energy when every vertex moves by ``t`` times its
-    share ``e`` of the correction, for each ``t`` of ``STEPS``: its own terms (inertia, bending, colliders, tethers)
-    and those of the springs, limited edges and self-contact pairs it owns (the springs and edges to a later vertex,
-    the pairs whose first member it is), and its part of the slope ``grad . e``; summed per world in fixed point
-    (exact, so the same in any order) into ``h.change``."""
+def own_change(h: Hierarchy, bending: Bending, limits: Limits, air: Air, params: Params, colliders: Colliders,
+               s: Substep, world: int, local: int):  # fmt: skip
+    """Vertex ``local``'s own terms' change (inertia, bending, wind, colliders, tethers) for each fraction of its
+    share, and its part of the slope ``grad . e``."""
     x_n = s.x_n
     dt = s.dt
-    ppw = c.params.particles_per_world
+    ppw = params.particles_per_world
     base = world * ppw
     i = base + local
-    w = c.params.inv_mass[i]
+    w = params.inv_mass[i]
     row = node_index(h, 0, world, local)
     e = h.e[row]
     xi = s.x[i]
@@ -118,101 +132,93 @@ def vertex_change(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int,
         add_change(h, world, STEPS, -wp.dot(h.r[row], e))  # h.r holds -grad
         g_b = wp.vec3(0.0)
         he = wp.vec3(0.0)
-        if m.bending.offsets.shape[0] > 1:
-            cb = world * c.params.cloths_per_world + m.bending.cloth[local]
-            kb = c.params.bend_ke[cb]
-            kb_h = c.params.bend_kd[cb] * inv_h
-            for k in range(m.bending.offsets[local], m.bending.offsets[local + 1]):
-                j = base + m.bending.neighbor[k]
-                qij = m.bending.weight[k]
+        if bending.offsets.shape[0] > 1:
+            cb = world * params.cloths_per_world + bending.cloth[local]
+            kb = params.bend_ke[cb]
+            kb_h = params.bend_kd[cb] * inv_h
+            for k in range(bending.offsets[local], bending.offsets[local + 1]):
+                j = base + bending.neighbor[k]
+                qij = bending.weight[k]
                 g_b += qij * (kb * (s.x[j] - xi) + kb_h * ((s.x[j] - x_n[j]) - (xi - xni)))
-                he += (h.e[node_index(h, 0, world, m.bending.neighbor[k])] - e) * (qij * (kb + kb_h))
+                he += (h.e[node_index(h, 0, world, bending.neighbor[k])] - e) * (qij * (kb + kb_h))
         g_i = m_h2 * (xi - s.y[i]) + g_b
         quad = m_h2 * wp.dot(e, e) + wp.dot(e, he)
         for k in range(STEPS):
             t = step_fraction(k)
             change = t * wp.dot(g_i, e) + 0.5 * t * t * quad
-            if m.air.enabled != 0:
-                ce = m.air.c[i] * e
-                change += t * wp.dot(m.air.c[i] * (xi - xni) * inv_h - m.air.b[i], e) + 0.5 * t * t * inv_h * wp.dot(
-                    e, ce
-                )
-            if collider_count(c.colliders, world) > 0:
-                change += collider_change(c.colliders, i, xi, xi - xni, e * t, c.params.radius[i], 1.0 / w, world,
+            if air.enabled != 0:
+                ce = air.c[i] * e
+                change += t * wp.dot(air.c[i] * (xi - xni) * inv_h - air.b[i], e) + 0.5 * t * t * inv_h * wp.dot(e, ce)
+            if collider_count(colliders, world) > 0:
+                change += collider_change(colliders, i, xi, xi - xni, e * t, params.radius[i], 1.0 / w, world,
                                           s.alpha, s.frame_dt, dt, h.load[i])  # fmt: skip
-            if m.limits.tethers_per_world > 0:
-                tb = world * m.limits.tethers_per_world
-                for q in range(m.limits.tether_offsets[local], m.limits.tether_offsets[local + 1]):
-                    pin = s.x[base + m.limits.tether_pin[q]]
-                    change += limit_change(xi - pin, e * t, m.limits.tether_rest[q], m.limits.tether_limit[q],
-                                           m.limits.tether_lambda[tb + q], LIMIT_STIFFNESS * m_h2)  # fmt: skip
+            if limits.tethers_per_world > 0:
+                tb = world * limits.tethers_per_world
+                for q in range(limits.tether_offsets[local], limits.tether_offsets[local + 1]):
+                    pin = s.x[base + limits.tether_pin[q]]
+                    change += limit_change(xi - pin, e * t, limits.tether_rest[q], limits.tether_limit[q],
+                                           limits.tether_lambda[tb + q], LIMIT_STIFFNESS * m_h2)  # fmt: skip
             add_change(h, world, k, change)
-    # Springs and limited edges to a later vertex, moving both ends; the pairs it owns.
-    owned_springs_change(h, m, c, s, world, local)
-    if m.limits.edges_per_world > 0:
-        owned_edges_change(h, m, c, s, world, local)
-    if m.sc.enabled != 0:
-        owned_pairs_change(h, m, c, s, world, i)
     return 0
 
 
 @wp.func
-def owned_springs_change(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int, local: int):
+def owned_springs_change(h: Hierarchy, adjacency: Adjacency, params: Params, s: Substep, world: int, local: int):
     """The change of vertex ``local``'s springs to a later vertex, both ends moving by their shares of ``e``."""
     x_n = s.x_n
-    base = world * c.params.particles_per_world
+    base = world * params.particles_per_world
     i = base + local
     e = h.e[node_index(h, 0, world, local)]
-    mb = world * c.params.materials_per_world
-    for k in range(m.adjacency.offsets[local], m.adjacency.offsets[local + 1]):
-        jl = m.adjacency.neighbor[k]
+    mb = world * params.materials_per_world
+    for k in range(adjacency.offsets[local], adjacency.offsets[local + 1]):
+        jl = adjacency.neighbor[k]
         if jl > local:
             j = base + jl
-            mat = mb + m.adjacency.material[k]
+            mat = mb + adjacency.material[k]
             rel = e - h.e[node_index(h, 0, world, jl)]
             if wp.length_sq(rel) > 0.0:
                 for q in range(STEPS):
-                    change = spring_change(s.x[i] - s.x[j], rel * step_fraction(q), m.adjacency.rest[k],
-                                           wp.length(x_n[i] - x_n[j]), c.params.material_ke[mat],
-                                           c.params.material_kd[mat] * (1.0 / s.dt))  # fmt: skip
+                    change = spring_change(s.x[i] - s.x[j], rel * step_fraction(q), adjacency.rest[k],
+                                           wp.length(x_n[i] - x_n[j]), params.material_ke[mat],
+                                           params.material_kd[mat] * (1.0 / s.dt))  # fmt: skip
                     add_change(h, world, q, change)
     return 0
 
 
 @wp.func
-def owned_edges_change(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int, local: int):
+def owned_edges_change(h: Hierarchy, limits: Limits, params: Params, s: Substep, world: int, local: int):
     """The change of vertex ``local``'s limited edges to a later vertex (their augmented Lagrangian terms)."""
-    base = world * c.params.particles_per_world
+    base = world * params.particles_per_world
     i = base + local
     e = h.e[node_index(h, 0, world, local)]
-    mb = world * c.params.materials_per_world
-    eb = world * m.limits.edges_per_world
-    w = c.params.inv_mass[i]
-    for k in range(m.limits.offsets[local], m.limits.offsets[local + 1]):
-        jl = m.limits.other[k]
+    mb = world * params.materials_per_world
+    eb = world * limits.edges_per_world
+    w = params.inv_mass[i]
+    for k in range(limits.offsets[local], limits.offsets[local + 1]):
+        jl = limits.other[k]
         if jl > local:
             j = base + jl
-            ed = m.limits.edge[k]
-            wa = wp.max(w, c.params.inv_mass[j])
+            ed = limits.edge[k]
+            wa = wp.max(w, params.inv_mass[j])
             if wa > 0.0:
                 rel = e - h.e[node_index(h, 0, world, jl)]
                 inv_h = 1.0 / s.dt
                 m_h2e = inv_h * inv_h / wa
                 for q in range(STEPS):
-                    change = limit_change(s.x[i] - s.x[j], rel * step_fraction(q), m.limits.edge_rest[ed],
-                                          m.limits.edge_limit[ed], m.limits.edge_lambda[eb + ed],
-                                          edge_penalty(m.limits, c.params, ed, mb, m_h2e))  # fmt: skip
+                    change = limit_change(s.x[i] - s.x[j], rel * step_fraction(q), limits.edge_rest[ed],
+                                          limits.edge_limit[ed], limits.edge_lambda[eb + ed],
+                                          edge_penalty(limits, params, ed, mb, m_h2e))  # fmt: skip
                     add_change(h, world, q, change)
     return 0
 
 
 @wp.func
-def owned_pairs_change(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int, i: int):
+def owned_pairs_change(h: Hierarchy, sc: SelfContacts, params: Params, s: Substep, world: int, i: int):
     """The change of the self-contact pairs whose first member is particle ``i``, every member moving."""
-    base = world * c.params.particles_per_world
-    for k in range(m.sc.pairs.count[i]):
-        pid = m.sc.pairs.pair[i, k]
-        idx, is_vt = pair_members(m.sc.topo, m.sc.lists, m.sc.pairs, pid)
+    base = world * params.particles_per_world
+    for k in range(sc.pairs.count[i]):
+        pid = sc.pairs.pair[i, k]
+        idx, is_vt = pair_members(sc.topo, sc.lists, sc.pairs, pid)
         if wp.min(wp.min(idx[0], idx[1]), wp.min(idx[2], idx[3])) == i:
             e0 = h.e[node_index(h, 0, world, idx[0] - base)]
             e1 = h.e[node_index(h, 0, world, idx[1] - base)]
@@ -220,7 +226,7 @@ def owned_pairs_change(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world:
             e3 = h.e[node_index(h, 0, world, idx[3] - base)]
             for q in range(STEPS):
                 t = step_fraction(q)
-                change = pair_change(m.sc, c.params, s.x, s.x_n, s.dt, idx, is_vt, e0 * t, e1 * t, e2 * t, e3 * t)
+                change = pair_change(sc, params, s.x, s.x_n, s.dt, idx, is_vt, e0 * t, e1 * t, e2 * t, e3 * t)
                 add_change(h, world, q, change)
     return 0
 
