@@ -172,7 +172,7 @@ class Air:
     """``b`` [N] of each particle."""
 
 
-@wp.func
+@wp.func(inline=True)
 def local_change(
     adjacency: Adjacency,
     limits: Limits,
@@ -256,7 +256,7 @@ def limit_blocks(limits: Limits, params: Params, x: wp.array[wp.vec3], world: in
     return g, hess
 
 
-@wp.func
+@wp.func(inline=True)
 def vertex_system(
     adjacency: Adjacency,
     bending: Bending,

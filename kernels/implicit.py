@@ -189,7 +189,7 @@ def inertial_target(params: Params, q: wp.vec3, dq: wp.vec3, i: int, dt: float):
     return y, x0
 
 
-@wp.func
+@wp.func(inline=True)
 def begin_vertex(air: Air, c: ControlIn, s: Substep, i: int):
     """The inertial target and the first guess, which a collider's barrier must see outside the thickness: an
     extrapolation into a collider starts half way into its contact band (from inside, no step the sweeps try gets
@@ -233,7 +233,7 @@ def begin_world(solve: Solve, world: int):
     return 0
 
 
-@wp.func
+@wp.func(inline=True)
 def vbd_vertex(adjacency: Adjacency, bending: Bending, limits: Limits, sc: SelfContacts, air: Air, params: Params,
                colliders: Colliders, solve: Solve, s: Substep, world: int, local: int):  # fmt: skip
     """One block-Newton step of vertex ``local`` of ``world`` with a backtracking line search on its energy, written
@@ -287,7 +287,7 @@ def vbd_vertex(adjacency: Adjacency, bending: Bending, limits: Limits, sc: SelfC
     return 0
 
 
-@wp.func
+@wp.func(inline=True)
 def feasible_step(colliders: Colliders, sc: SelfContacts, params: Params, x_n: wp.array[wp.vec3], world: int, i: int,
                   alpha: float, touching: int, xi: wp.vec3, step: wp.vec3):  # fmt: skip
     """``step`` of vertex ``i`` from ``xi`` as it may be taken: into a contact band from outside only half way in (the
@@ -300,7 +300,7 @@ def feasible_step(colliders: Colliders, sc: SelfContacts, params: Params, x_n: w
     return step
 
 
-@wp.func
+@wp.func(inline=True)
 def update_edge(limits: Limits, params: Params, solve: Solve, x: wp.array[wp.vec3], dt: float, g: int):
     """The multiplier update of limited edge ``g`` (over all worlds) after a sweep, ``lam <- max(0, lam + k C)``, and
     its stretch past the bound (relative to the bound) into the world's violation."""
@@ -326,7 +326,7 @@ def update_edge(limits: Limits, params: Params, solve: Solve, x: wp.array[wp.vec
     return 0
 
 
-@wp.func
+@wp.func(inline=True)
 def update_tethers(limits: Limits, params: Params, solve: Solve, x: wp.array[wp.vec3], dt: float, i: int):
     """The multiplier updates of particle ``i``'s tethers after a sweep (as :func:`update_edge`)."""
     if limits.tethers_per_world == 0:
@@ -396,7 +396,7 @@ def finish_check(solve: Solve):
     return 0
 
 
-@wp.func
+@wp.func(inline=True)
 def end_vertex(c: ControlIn, s: Substep, i: int):
     """The step's displacement ``x - x_n``; restitution for a collider the vertex came in against; the position
     projected out of the colliders (the barrier leaves it up to a micrometre inside), which the displacement does
@@ -439,7 +439,7 @@ def bounce(dq: wp.vec3, dq_in: wp.vec3, collider_dq: wp.vec3, n: wp.vec3, restit
     return dq + n * (-restitution * approach - wp.dot(rel, n))
 
 
-@wp.func
+@wp.func(inline=True)
 def begin_step_item(m: Sweeps, c: ControlIn, s: Substep, tid: int):
     """Item ``tid`` of a substep's start: a particle's inertial target and first guess, a world's loop, a
     multiplier, the loop's condition."""
@@ -478,12 +478,12 @@ def round_motion(q_det: wp.array[wp.vec3], x: wp.array[wp.vec3], motion: wp.arra
 # independent (a colour's vertices share no term), so the two give the same bits.
 
 
-@wp.func
+@wp.func(inline=True)
 def begin_stage(m: Sweeps, c: ControlIn, s: Substep, color: int, item: int):
     return begin_step_item(m, c, s, item)
 
 
-@wp.func
+@wp.func(inline=True)
 def sweep_stage(m: Sweeps, c: ControlIn, s: Substep, color: int, item: int):
     """Item ``item`` of colour ``color``'s sweep: one vertex of the colour in one world."""
     start = m.colors.offsets[color]
@@ -493,7 +493,7 @@ def sweep_stage(m: Sweeps, c: ControlIn, s: Substep, color: int, item: int):
                       m.colors.vertex[start + item - world * count])  # fmt: skip
 
 
-@wp.func
+@wp.func(inline=True)
 def limits_stage(m: Sweeps, c: ControlIn, s: Substep, color: int, item: int):
     """Items ``< edges``: a limited edge's multiplier (every world's edges); after them, a particle's tethers."""
     edges = m.limits.edges_per_world * s.sizes[WORLDS]
@@ -504,17 +504,17 @@ def limits_stage(m: Sweeps, c: ControlIn, s: Substep, color: int, item: int):
     return 0
 
 
-@wp.func
+@wp.func(inline=True)
 def check_stage(m: Sweeps, c: ControlIn, s: Substep, color: int, item: int):
     return check_world(m.solve, item)
 
 
-@wp.func
+@wp.func(inline=True)
 def finish_stage(m: Sweeps, c: ControlIn, s: Substep, color: int, item: int):
     return finish_check(m.solve)
 
 
-@wp.func
+@wp.func(inline=True)
 def end_stage(m: Sweeps, c: ControlIn, s: Substep, color: int, item: int):
     return end_vertex(c, s, item)
 

@@ -6,6 +6,8 @@ A module of its own: a kernel that inlines a whole frame (sweeps, the multigrid 
 checks) is large, and a module is compiled whole for each device it is loaded on, so on CUDA these are never built.
 """
 
+import functools
+
 import warp as wp
 
 from .implicit import BEGIN, COLOR, CORRECTION, END, ITERATION, ControlIn, Substep, Sweeps
@@ -27,6 +29,20 @@ def correction_stage(m: Sweeps, c: ControlIn, s: Substep, h: Hierarchy):
     return 0
 
 
+@functools.cache
+def _color_items(func):
+    """A ``@wp.func (m, c, s, color)`` running colour ``color``'s items of a colour stage in order: out of line, so
+    that each sweep of an iteration calls the same code (the stage's function is inlined into it), and its structs
+    are copied once a colour, not once a vertex (Warp passes a struct by value; an out-of-line call copies it)."""
+
+    def items(m: Sweeps, c: ControlIn, s: Substep, color: int):
+        for item in range(m.colors.items[color]):
+            wp.static(func)(m, c, s, color, item)
+        return 0
+
+    return wp.func(items, name=f"{func.key}_items", inline=False)
+
+
 def serial_stages(stages: tuple, name: str, k: int = 0):
     """A ``@wp.func (m, c, s, h)`` that runs ``stages[k:]`` in turn, each over its items in one thread: the loop a
     launch of the stage would be, its threads in order (a sweep stage: each colour in turn)."""
@@ -44,11 +60,11 @@ def serial_stages(stages: tuple, name: str, k: int = 0):
             return wp.static(rest)(m, c, s, h)
 
     elif stage.size == COLOR:
+        items = _color_items(stage.func)
 
         def run(m: Sweeps, c: ControlIn, s: Substep, h: Hierarchy):
             for color in range(m.colors.offsets.shape[0] - 1):
-                for item in range(m.colors.items[color]):
-                    wp.static(stage.func)(m, c, s, color, item)
+                items(m, c, s, color)
             return wp.static(rest)(m, c, s, h)
 
     else:

@@ -29,7 +29,7 @@ from .hierarchy import (
 wp.set_module_options({"enable_backward": False, "max_unroll": 1})
 
 
-@wp.func
+@wp.func(inline=True)
 def couplings(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int, local: int, m_h2: float, row: int):
     """The Hessian blocks coupling vertex ``local`` to its free neighbours (springs, bending, limited edges; pinned
     neighbours do not move, so their columns drop out): into its stencil row ``row`` of level 0 (``h.a``), or, with
@@ -80,7 +80,7 @@ def couplings(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int, loc
     return total
 
 
-@wp.func
+@wp.func(inline=True)
 def fine_gradient(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int, local: int):
     """Vertex ``local``'s block of the energy at ``x`` (``vertex_system``), its ``-grad`` into level 0's ``h.r`` (0 for
     a pinned vertex, which does not move): ``(free, g, H, m / h^2)``."""
@@ -98,7 +98,7 @@ def fine_gradient(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int,
     return 1, g, hess, m_h2
 
 
-@wp.func
+@wp.func(inline=True)
 def prepare_vertex(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int, local: int):
     """Vertex ``local``'s row of the fine system at ``x`` where its world assembles this time (its blocks into
     ``h.a``, columns of pinned vertices dropped, a pinned vertex's row the identity), and its ``-grad`` into ``h.r``
@@ -120,7 +120,7 @@ def prepare_vertex(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int
     return 0
 
 
-@wp.func
+@wp.func(inline=True)
 def coarsen_node(h: Hierarchy, params: Params, solve: Solve, l: int, start: int, world: int, local: int):
     """Node ``local`` of level ``l``'s stencil, ``(P^T A P)``, from level ``l - 1`` (whose pinned vertices, on level
     0, take no part), and the inverse of its diagonal block, where its world assembles this time."""
@@ -162,7 +162,7 @@ def coarsen_node(h: Hierarchy, params: Params, solve: Solve, l: int, start: int,
     return 0
 
 
-@wp.func
+@wp.func(inline=True)
 def translation_vertex(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int, local: int):
     """Vertex ``local``'s share of its cloth's translation system (``P^T A P`` and ``P^T r`` with ``P`` moving every
     free vertex of the cloth alike): its diagonal block plus its couplings to free neighbours (springs between two of
@@ -181,7 +181,7 @@ def translation_vertex(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world:
     return 0
 
 
-@wp.func
+@wp.func(inline=True)
 def translation_cloth(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int, cloth: int):
     """Cloth ``cloth`` of ``world``: its translation (``h.t_move``) from its sums, which are reset."""
     if m.solve.active[world] == 0:

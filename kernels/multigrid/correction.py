@@ -42,7 +42,7 @@ from .hierarchy import (
 wp.set_module_options({"enable_backward": False, "max_unroll": 1})
 
 
-@wp.func
+@wp.func(inline=True)
 def propose_vertex(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int, local: int):
     """Vertex ``local``'s share of the correction (into level 0's ``h.e``): level 1's, interpolated (or its cloth's
     translation), at most ``MAX_CORRECTION`` of its spacing, never into a collider it was clear of and within its
@@ -92,7 +92,7 @@ def add_change(h: Hierarchy, world: int, k: int, value: float):
     return 0
 
 
-@wp.func
+@wp.func(inline=True)
 def change_vertex(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int, local: int):
     """Vertex ``local``'s part of the change of the substep's energy when every vertex moves by ``t`` times its
     share ``e`` of the correction, for each ``t`` of ``STEPS``, where its world still sweeps: its own terms
@@ -111,7 +111,7 @@ def change_vertex(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int,
     return 0
 
 
-@wp.func
+@wp.func(inline=True)
 def own_change(h: Hierarchy, bending: Bending, limits: Limits, air: Air, params: Params, colliders: Colliders,
                s: Substep, world: int, local: int):  # fmt: skip
     """Vertex ``local``'s own terms' change (inertia, bending, wind, colliders, tethers) for each fraction of its
@@ -162,7 +162,7 @@ def own_change(h: Hierarchy, bending: Bending, limits: Limits, air: Air, params:
     return 0
 
 
-@wp.func
+@wp.func(inline=True)
 def owned_springs_change(h: Hierarchy, adjacency: Adjacency, params: Params, s: Substep, world: int, local: int):
     """The change of vertex ``local``'s springs to a later vertex, both ends moving by their shares of ``e``."""
     x_n = s.x_n
@@ -185,7 +185,7 @@ def owned_springs_change(h: Hierarchy, adjacency: Adjacency, params: Params, s: 
     return 0
 
 
-@wp.func
+@wp.func(inline=True)
 def owned_edges_change(h: Hierarchy, limits: Limits, params: Params, s: Substep, world: int, local: int):
     """The change of vertex ``local``'s limited edges to a later vertex (their augmented Lagrangian terms)."""
     base = world * params.particles_per_world
@@ -212,7 +212,7 @@ def owned_edges_change(h: Hierarchy, limits: Limits, params: Params, s: Substep,
     return 0
 
 
-@wp.func
+@wp.func(inline=True)
 def owned_pairs_change(h: Hierarchy, sc: SelfContacts, params: Params, s: Substep, world: int, i: int):
     """The change of the self-contact pairs whose first member is particle ``i``, every member moving."""
     base = world * params.particles_per_world
@@ -231,7 +231,7 @@ def owned_pairs_change(h: Hierarchy, sc: SelfContacts, params: Params, s: Subste
     return 0
 
 
-@wp.func
+@wp.func(inline=True)
 def accept_world(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int, item: int):
     """The largest fraction of the correction that lowers the world's energy enough (Armijo; 0 if none, and in a
     world that no longer sweeps) into ``h.accepted``; its sums are reset. A smooth correction from the linearised
@@ -251,7 +251,7 @@ def accept_world(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int, 
     return 0
 
 
-@wp.func
+@wp.func(inline=True)
 def apply_vertex(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int, local: int):
     """Vertex ``local`` moved by the accepted fraction of its share (``x``)."""
     if m.solve.active[world] == 0:

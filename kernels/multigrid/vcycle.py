@@ -16,7 +16,7 @@ from .hierarchy import CENTRE, Hierarchy, fine_weight, fine_window, interpolated
 wp.set_module_options({"enable_backward": False, "max_unroll": 1})
 
 
-@wp.func
+@wp.func(inline=True)
 def stencil_product(h: Hierarchy, l: int, world: int, local: int, skip_centre: int):
     """``(A e)`` at node ``local`` of level ``l`` (without the diagonal block when ``skip_centre``)."""
     n0 = h.n0[l]
@@ -39,7 +39,7 @@ def stencil_product(h: Hierarchy, l: int, world: int, local: int, skip_centre: i
     return out
 
 
-@wp.func
+@wp.func(inline=True)
 def smooth_node(h: Hierarchy, params: Params, solve: Solve, l: int, start: int, world: int, item: int):
     """One block Gauss-Seidel update of node ``color_node[start + item]`` of level ``l`` (``h.e``)."""
     if solve.active[world] == 0:
@@ -50,7 +50,7 @@ def smooth_node(h: Hierarchy, params: Params, solve: Solve, l: int, start: int, 
     return 0
 
 
-@wp.func
+@wp.func(inline=True)
 def restrict_node(h: Hierarchy, params: Params, solve: Solve, l: int, start: int, world: int, local: int):
     """Node ``local`` of level ``l``'s right-hand side (``h.r``): level ``l - 1``'s residual ``r - A e`` restricted
     (``P^T``); its correction (``h.e``) starts at zero. Level 0's correction is zero (the sweeps smooth it), and its
@@ -79,7 +79,7 @@ def restrict_node(h: Hierarchy, params: Params, solve: Solve, l: int, start: int
     return 0
 
 
-@wp.func
+@wp.func(inline=True)
 def prolong_node(h: Hierarchy, params: Params, solve: Solve, l: int, start: int, world: int, local: int):
     """Adds level ``l + 1``'s correction, interpolated, to node ``local`` of level ``l`` (``l >= 1``)."""
     if solve.active[world] == 0:
