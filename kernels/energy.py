@@ -22,21 +22,17 @@ Its stationary points are the backward Euler steps.
 
 import warp as wp
 
-from .collide import Colliders, collider_count
 from .contact_energy import (
     SelfContacts,
-    collider_blocks,
     collider_change,
     contact_band,
     contact_depth,
     length_change,
     pair_change,
-    self_contact_blocks,
-    self_contact_change,
     slide_on_contacts,
 )
 from .params import Params
-from .springs import MIN_SPRING_LENGTH, Adjacency, Bending
+from .springs import MIN_SPRING_LENGTH
 
 wp.set_module_options({"enable_backward": False})
 
@@ -172,64 +168,6 @@ class Air:
     """``b`` [N] of each particle."""
 
 
-@wp.func(inline=True)
-def local_change(
-    adjacency: Adjacency,
-    limits: Limits,
-    sc: SelfContacts,
-    air: Air,
-    params: Params,
-    colliders: Colliders,
-    x_n: wp.array[wp.vec3],
-    x: wp.array[wp.vec3],
-    alpha: float,
-    frame_dt: float,
-    dt: float,
-    world: int,
-    local: int,
-    m_h2: float,
-    step: wp.vec3,
-    load: wp.vec3,
-):
-    """The change of the non-quadratic terms of vertex ``local``'s energy (springs, contacts, strain bounds) when it
-    moves by ``step``, each computed as a difference (float32 cannot resolve a converging step's change as the
-    difference of two energies)."""
-    base = world * params.particles_per_world
-    i = base + local
-    xi = x[i]
-    xni = x_n[i]
-    inv_h = 1.0 / dt
-    mb = world * params.materials_per_world
-    change = float(0.0)  # noqa: UP018 - a Warp variable the loops change, not a constant
-    for k in range(adjacency.offsets[local], adjacency.offsets[local + 1]):
-        j = base + adjacency.neighbor[k]
-        mat = mb + adjacency.material[k]
-        change += spring_change(xi - x[j], step, adjacency.rest[k], wp.length(xni - x_n[j]),
-                                params.material_ke[mat], params.material_kd[mat] * inv_h)  # fmt: skip
-    if collider_count(colliders, world) > 0:
-        change += collider_change(colliders, i, xi, xi - xni, step, params.radius[i], m_h2 * dt * dt, world, alpha,
-                                  frame_dt, dt, load)  # fmt: skip
-    if air.enabled != 0:
-        ca = air.c[i]
-        change += wp.dot(ca * (xi - xni) * inv_h - air.b[i], step) + 0.5 * inv_h * wp.dot(step, ca * step)
-    if limits.edges_per_world > 0:
-        eb = world * limits.edges_per_world
-        for k in range(limits.offsets[local], limits.offsets[local + 1]):
-            e = limits.edge[k]
-            change += limit_change(xi - x[base + limits.other[k]], step, limits.edge_rest[e], limits.edge_limit[e],
-                                   limits.edge_lambda[eb + e], edge_penalty(limits, params, e, mb, m_h2))  # fmt: skip
-    if limits.tethers_per_world > 0:
-        tb = world * limits.tethers_per_world
-        for k in range(limits.tether_offsets[local], limits.tether_offsets[local + 1]):
-            pin = x[base + limits.tether_pin[k]]
-            lam = limits.tether_lambda[tb + k]
-            change += limit_change(xi - pin, step, limits.tether_rest[k], limits.tether_limit[k], lam,
-                                   LIMIT_STIFFNESS * m_h2)  # fmt: skip
-    if sc.enabled != 0:
-        change += self_contact_change(sc, params, x, x_n, dt, i, step)
-    return change
-
-
 @wp.func
 def limit_blocks(limits: Limits, params: Params, x: wp.array[wp.vec3], world: int, local: int, m_h2: float):
     """Gradient and Hessian of vertex ``local``'s strain bounds (its limited edges and its tethers)."""
@@ -254,81 +192,3 @@ def limit_blocks(limits: Limits, params: Params, x: wp.array[wp.vec3], world: in
             g += gl
             hess += hl
     return g, hess
-
-
-@wp.func(inline=True)
-def vertex_system(
-    adjacency: Adjacency,
-    bending: Bending,
-    limits: Limits,
-    sc: SelfContacts,
-    air: Air,
-    params: Params,
-    colliders: Colliders,
-    x_n: wp.array[wp.vec3],
-    y: wp.array[wp.vec3],
-    alpha: float,
-    frame_dt: float,
-    dt: float,
-    x: wp.array[wp.vec3],
-    world: int,
-    local: int,
-    m_h2: float,
-):
-    """Vertex ``local``'s block of the substep's energy at ``x``, the others held: ``(g, H, g_q, h_q, touching,
-    load)``, the gradient and (positive definite) Hessian of every term, the quadratic terms' part of them (inertia,
-    bending and its damping: gradient ``g_q`` and Hessian ``h_q I``, exact for any step), whether the vertex is in a
-    collider's contact band, and the gradient of its terms but the colliders' (their friction's load)."""
-    base = world * params.particles_per_world
-    i = base + local
-    inv_h = 1.0 / dt
-    xi = x[i]
-    xni = x_n[i]
-    dxi = xi - xni
-    g_q = m_h2 * (xi - y[i])
-    h_q = m_h2
-    g = wp.vec3(0.0)
-    hess = wp.mat33(0.0)
-    mb = world * params.materials_per_world
-    for k in range(adjacency.offsets[local], adjacency.offsets[local + 1]):
-        j = base + adjacency.neighbor[k]
-        mat = mb + adjacency.material[k]
-        gs, hs = spring_block(xi, x[j], adjacency.rest[k], wp.length(xni - x_n[j]), params.material_ke[mat],
-                              params.material_kd[mat] * inv_h)  # fmt: skip
-        g += gs
-        hess += hs
-    if bending.offsets.shape[0] > 1:
-        c = world * params.cloths_per_world + bending.cloth[local]
-        kb = params.bend_ke[c]
-        kb_h = params.bend_kd[c] * inv_h
-        diag = float(0.0)  # noqa: UP018 - a Warp variable the loop changes, not a constant
-        for k in range(bending.offsets[local], bending.offsets[local + 1]):
-            j = base + bending.neighbor[k]
-            qij = bending.weight[k]
-            # (Q z)_i = sum_j Q_ij (z_j - z_i): bending of x, Rayleigh damping of the displacement.
-            g_q += qij * (kb * (x[j] - xi) + kb_h * ((x[j] - x_n[j]) - dxi))
-            diag -= qij
-        h_q += (kb + kb_h) * diag
-    if limits.edges_per_world + limits.tethers_per_world > 0:
-        gl, hl = limit_blocks(limits, params, x, world, local, m_h2)
-        g += gl
-        hess += hl
-    if sc.enabled != 0:
-        gp, hp = self_contact_blocks(sc, params, x, x_n, dt, i)
-        g += gp
-        hess += hp
-    if air.enabled != 0:
-        ca = air.c[i]
-        g += ca * dxi * inv_h - air.b[i]
-        hess += ca * inv_h
-    # The colliders last: their friction's normal force is the inward part of every other term's force.
-    load = g + g_q
-    touching = int(0)  # noqa: UP018 - a Warp variable the loop changes, not a constant
-    if collider_count(colliders, world) > 0:
-        gc, hc, touching = collider_blocks(colliders, i, xi, dxi, params.radius[i], m_h2 * dt * dt, world, alpha,
-                                           frame_dt, dt, load)  # fmt: skip
-        g += gc
-        hess += hc
-    g += g_q
-    hess += h_q * wp.identity(n=3, dtype=float)
-    return g, hess, g_q, h_q, touching, load

@@ -48,14 +48,24 @@ from .energy import (
     SelfContacts,
     contact_band,
     edge_penalty,
-    local_change,
-    vertex_system,
 )
-from .forces import Forces, aero_vertex_drag
-from .handles import Handles, handle_target, hold_particle
+from .forces import aero_vertex_drag
+from .handles import handle_target, hold_particle
+from .implicit_types import (
+    COLOR,
+    LIMIT_ITEMS,
+    ONE,
+    PARTICLES,
+    SPAN,
+    WORLDS,
+    ControlIn,
+    Solve,
+    Substep,
+    Sweeps,
+)
 from .params import Params
 from .self_collide import planar_bounded
-from .springs import Adjacency, Bending
+from .vertex_energy import local_change, vertex_system
 
 # Loops over constants stay loops (Warp unrolls those up to 16 by default): the line search and the multigrid
 # line search unrolled, with the contact queries inside, made the modules too large for NVRTC to compile in minutes.
@@ -75,101 +85,6 @@ MOTION_CEILING = wp.constant(0.1)
 """The most motion a step's residual is measured against, per vertex spacing: however fast the step, what it leaves
 is within ``tolerance * MOTION_CEILING`` of the spacing (3e-3 at the default tolerance), about a strain of that size
 (cotton falling onto a sphere at 32^2: 2.8% at some frame measured against the whole motion, 1.2% explicit)."""
-
-
-@wp.struct
-class Colors:
-    """World 0's vertices by colour: colour ``c`` is ``vertex[offsets[c]:offsets[c + 1]]``."""
-
-    offsets: wp.array[int]
-    vertex: wp.array[int]
-    items: wp.array[int]
-    """Items of colour ``c``'s sweep stage: its vertices in every world, ``(offsets[c + 1] - offsets[c]) * worlds``."""
-
-
-@wp.struct
-class Solve:
-    """The per-copy state of the iteration, the settings, and the counters the solver reports."""
-
-    spacing: wp.array[float]
-    """Rest spacing [m] of each vertex of world 0 (its shortest spring): the residual's length scale."""
-    residual: wp.array[float]
-    """Largest relative local correction of the current sweep, per world."""
-    motion: wp.array[float]
-    """Largest motion of a vertex in this step so far, ``|x - x_n|`` over its spacing, per world."""
-    violation: wp.array[float]
-    """Largest stretch past a bound of the current sweep, relative to the bound, per world."""
-    active: wp.array[int]
-    """Whether each world still sweeps in this step."""
-    sweeps: wp.array[int]
-    """Sweeps of each world in this step."""
-    remaining: wp.array[int]
-    """``remaining[0]``: copies still sweeping (the device loop's condition); ``remaining[1]``: the next check's sum."""
-    counters: wp.array2d[int]
-    """Per world: steps, sweeps, steps that reached the cap, sweeps of the last step; shape (worlds, 4)."""
-    reached: wp.array2d[float]
-    """Per world: the residual its last step ended with, the largest a step ended with; shape (worlds, 2)."""
-    load: wp.array[wp.vec3]
-    """Each particle's gradient of its terms but the colliders' at its last sweep: its friction's normal force."""
-    tolerance: float
-    max_sweeps: int
-
-
-SIZES = 5
-Sizes = wp.types.vector(length=SIZES, dtype=int)
-"""The item counts of a substep's stages (:class:`Substep` ``sizes``), by name:"""
-SPAN = 0
-"""A substep's start: every particle, world and multiplier (the largest of their counts)."""
-PARTICLES = 1
-WORLDS = 2
-LIMIT_ITEMS = 3
-"""The limited edges of every world, then every particle (its tethers); 0 without strain bounds."""
-ONE = 4
-COLOR = -1
-"""A sweep stage: once a colour, over the colour's vertices in every world (``Colors.items``)."""
-
-
-@wp.struct
-class Sweeps:
-    """What every stage of the solve reads of the model, and the state it keeps across sweeps: the springs, the
-    bending operator, the strain bounds (their multipliers updated between sweeps), the colours, the self-contact
-    pairs, the wind's terms of the substep (written at its start), the per-copy iteration."""
-
-    adjacency: Adjacency
-    bending: Bending
-    limits: Limits
-    colors: Colors
-    sc: SelfContacts
-    air: Air
-    solve: Solve
-
-
-@wp.struct
-class ControlIn:
-    """The control's live values as the stages read them (``cloth_warp.control.Control``)."""
-
-    params: Params
-    colliders: Colliders
-    handles: Handles
-    forces: Forces
-
-
-@wp.struct
-class Substep:
-    """The substep the stages work on: its start ``x_n`` and last displacement ``dq_n`` (read), its inertial target
-    ``y`` (written by its first stage, read by the sweeps), the iterate ``x`` (the first guess written by the first
-    stage, swept, projected by the last), the displacement ``dq_out`` (written by the last stage), its length ``dt``
-    and end ``alpha`` (a fraction of the frame of length ``frame_dt``), and the item counts of its stages."""
-
-    x_n: wp.array[wp.vec3]
-    dq_n: wp.array[wp.vec3]
-    y: wp.array[wp.vec3]
-    x: wp.array[wp.vec3]
-    dq_out: wp.array[wp.vec3]
-    dt: float
-    alpha: float
-    frame_dt: float
-    sizes: Sizes
 
 
 @wp.func
@@ -234,28 +149,21 @@ def begin_world(solve: Solve, world: int):
 
 
 @wp.func(inline=True)
-def vbd_vertex(adjacency: Adjacency, bending: Bending, limits: Limits, sc: SelfContacts, air: Air, params: Params,
-               colliders: Colliders, solve: Solve, s: Substep, world: int, local: int):  # fmt: skip
+def vbd_vertex(m: Sweeps, c: ControlIn, s: Substep, world: int, local: int):
     """One block-Newton step of vertex ``local`` of ``world`` with a backtracking line search on its energy, written
-    into the iterate; the Newton step's size over the vertex's spacing goes into the world's residual. (The hot
-    path: its structs come one by one, as the energy's functions take them, since Warp copies a struct at each field
-    access of a struct holding it.)"""
+    into the iterate; the Newton step's size over the vertex's spacing goes into the world's residual. (Inlined, as
+    every function on the path that takes the structs: Warp copies a struct passed to an out-of-line function.)"""
     x_n = s.x_n
     x = s.x
-    dt = s.dt
-    alpha = s.alpha
-    if solve.active[world] == 0:
+    if m.solve.active[world] == 0:
         return 0
-    i = world * params.particles_per_world + local
-    w = params.inv_mass[i]
+    i = world * c.params.particles_per_world + local
+    w = c.params.inv_mass[i]
     if w == 0.0:
         return 0
-    m_h2 = 1.0 / (w * dt * dt)
-    g, hess, g_q, h_q, touching, load = vertex_system(
-        adjacency, bending, limits, sc, air, params, colliders, x_n, s.y, alpha, s.frame_dt, dt, x, world, local,
-        m_h2,
-    )  # fmt: skip
-    solve.load[i] = load
+    m_h2 = 1.0 / (w * s.dt * s.dt)
+    g, hess, g_q, h_q, touching, load = vertex_system(m, c, s, world, local, m_h2)
+    m.solve.load[i] = load
     newton = -(wp.inverse(hess) * g)
     xi = x[i]
     # Backtracking (Armijo) on the step as it is taken (into a contact band only half way, within the self-contact
@@ -267,12 +175,11 @@ def vbd_vertex(adjacency: Adjacency, bending: Bending, limits: Limits, sc: SelfC
     step = wp.vec3(0.0)
     for _k in range(LINE_SEARCH_STEPS):
         if moved == 0:
-            step = feasible_step(colliders, sc, params, x_n, world, i, alpha, touching, xi, newton * t)
+            step = feasible_step(c.colliders, m.sc, c.params, x_n, world, i, s.alpha, touching, xi, newton * t)
             slope = wp.dot(g, step)
             if slope < 0.0:
                 change = wp.dot(g_q, step) + 0.5 * h_q * wp.dot(step, step)
-                change += local_change(adjacency, limits, sc, air, params, colliders, x_n, x, alpha,
-                                       s.frame_dt, dt, world, local, m_h2, step, load)  # fmt: skip
+                change += local_change(m, c, s, world, local, m_h2, step, load)
                 if change <= ARMIJO * slope:
                     moved = 1
             if moved == 0:
@@ -281,9 +188,9 @@ def vbd_vertex(adjacency: Adjacency, bending: Bending, limits: Limits, sc: SelfC
         x[i] = xi + step
         # The residual: the full Newton step as far as the contacts and the bounds let the vertex go (a vertex held at
         # its bound has converged when its step points past it).
-        full = feasible_step(colliders, sc, params, x_n, world, i, alpha, touching, xi, newton)
-        wp.atomic_max(solve.residual, world, wp.length(full) / solve.spacing[local])
-    wp.atomic_max(solve.motion, world, wp.length(x[i] - x_n[i]) / solve.spacing[local])
+        full = feasible_step(c.colliders, m.sc, c.params, x_n, world, i, s.alpha, touching, xi, newton)
+        wp.atomic_max(m.solve.residual, world, wp.length(full) / m.solve.spacing[local])
+    wp.atomic_max(m.solve.motion, world, wp.length(x[i] - x_n[i]) / m.solve.spacing[local])
     return 0
 
 
@@ -489,8 +396,7 @@ def sweep_stage(m: Sweeps, c: ControlIn, s: Substep, color: int, item: int):
     start = m.colors.offsets[color]
     count = m.colors.offsets[color + 1] - start
     world = item // count
-    return vbd_vertex(m.adjacency, m.bending, m.limits, m.sc, m.air, c.params, c.colliders, m.solve, s, world,
-                      m.colors.vertex[start + item - world * count])  # fmt: skip
+    return vbd_vertex(m, c, s, world, m.colors.vertex[start + item - world * count])
 
 
 @wp.func(inline=True)

@@ -10,7 +10,8 @@ import functools
 
 import warp as wp
 
-from .implicit import BEGIN, COLOR, CORRECTION, END, ITERATION, ControlIn, Substep, Sweeps
+from .implicit import BEGIN, CORRECTION, END, ITERATION
+from .implicit_types import COLOR, ControlIn, Substep, Sweeps
 from .multigrid import Hierarchy, correction_serial
 
 # Only the CPU builds this module, so Warp's default unrolling stays (the CUDA modules keep their loops: see

@@ -29,7 +29,7 @@ from cloth_warp.errors import SceneError
 from cloth_warp.kernels import implicit, implicit_serial, self_collide
 from cloth_warp.kernels import multigrid as multigrid_kernels
 from cloth_warp.kernels.energy import Air
-from cloth_warp.kernels.implicit import Colors, Solve
+from cloth_warp.kernels.implicit_types import Colors, ControlIn, Sizes, Solve, Substep, Sweeps
 from cloth_warp.solvers.base import Solver, substep_end
 from cloth_warp.solvers.implicit_setup import (
     greedy_colors,
@@ -221,7 +221,7 @@ class ImplicitSolver(Solver):
         """The grid cloth's coarse grids (none for any other world: its sweeps go without a coarse correction)."""
         span = max(model.particle_count, worlds, self.limits.edge_lambda.shape[0], self.limits.tether_lambda.shape[0])
         limit_items = self.limits.edges_per_world * worlds + model.particle_count if self.has_limits else 0
-        self.sizes = implicit.Sizes(0, 0, 0, 0, 0)
+        self.sizes = Sizes(0, 0, 0, 0, 0)
         """Item counts of the substep's stages (``kernels/implicit.py``: by ``SPAN``, ``PARTICLES``, ...)."""
         for index, size in (
             (implicit.SPAN, span),
@@ -311,22 +311,22 @@ class ImplicitSolver(Solver):
     # One substep: the stage tables of kernels/implicit.py, launched (CUDA; on the CPU for the tests that compare the
     # two forms) or in one thread (kernels/implicit_serial.py, generated from the same tables).
 
-    def _sweeps(self) -> implicit.Sweeps:
+    def _sweeps(self) -> Sweeps:
         """The model side of the stages' arguments, as the solver holds it now (self-contact comes with :meth:`bind`,
         the wind's arrays with the first wind)."""
-        m = implicit.Sweeps()
+        m = Sweeps()
         m.adjacency, m.bending, m.limits, m.colors = self.adjacency, self.bending, self.limits, self.colors
         m.sc, m.air, m.solve = self.self_contacts, self.air, self.solve
         return m
 
     @staticmethod
-    def _control_in(control) -> implicit.ControlIn:
-        c = implicit.ControlIn()
+    def _control_in(control) -> ControlIn:
+        c = ControlIn()
         c.params, c.colliders, c.handles, c.forces = control.params, control.colliders, control.handles, control.forces
         return c
 
-    def _substep(self, state_in, state_out, alpha: float, dt: float, frame_dt: float) -> implicit.Substep:
-        s = implicit.Substep()
+    def _substep(self, state_in, state_out, alpha: float, dt: float, frame_dt: float) -> Substep:
+        s = Substep()
         s.x_n, s.dq_n, s.y = state_in.particle_q, state_in.particle_dq, self.y
         s.x, s.dq_out = state_out.particle_q, state_out.particle_dq
         s.dt, s.alpha, s.frame_dt = float(dt), float(alpha), float(frame_dt)
@@ -411,7 +411,7 @@ class ImplicitSolver(Solver):
         if key not in self._launches:
             # The substep from the frame's buffers into the others, and back; the kernel sets each one's dt and alpha.
             steps = [self._substep(a, b, 0.0, 0.0, frame_dt) for a, b in ((state_a, state_b), (state_b, state_a))]
-            steps = wp.array(steps, dtype=implicit.Substep, device=self.device)
+            steps = wp.array(steps, dtype=Substep, device=self.device)
             launch = wp.launch(
                 implicit_serial.implicit_frame_serial,
                 dim=1,

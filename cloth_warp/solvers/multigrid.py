@@ -9,7 +9,7 @@ import numpy as np
 import warp as wp
 
 from cloth_warp.kernels import multigrid
-from cloth_warp.kernels.implicit import Substep
+from cloth_warp.kernels.implicit_types import Substep
 from cloth_warp.kernels.multigrid import FINE, KERNELS, SLOTS, Hierarchy, schedule
 
 COARSEST = 5

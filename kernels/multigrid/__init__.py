@@ -22,7 +22,7 @@ a stage, made from the stage's function): the Warp module the solver loads and t
 """
 
 import warp as wp
-from cloth_warp.kernels.implicit import ControlIn, Solve, Substep, Sweeps
+from cloth_warp.kernels.implicit_types import ControlIn, Solve, Substep, Sweeps
 from cloth_warp.kernels.params import Params
 
 from .hierarchy import COARSEST_SWEEPS, SLOTS, STEPS, Hierarchy

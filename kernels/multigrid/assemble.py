@@ -7,9 +7,10 @@ or cloths; ``coarsen_node`` over a level's nodes.
 """
 
 import warp as wp
-from cloth_warp.kernels.energy import edge_penalty, limit_block, spring_block, vertex_system
-from cloth_warp.kernels.implicit import ControlIn, Solve, Substep, Sweeps
+from cloth_warp.kernels.energy import edge_penalty, limit_block, spring_block
+from cloth_warp.kernels.implicit_types import ControlIn, Solve, Substep, Sweeps
 from cloth_warp.kernels.params import Params
+from cloth_warp.kernels.vertex_energy import vertex_system
 
 from .hierarchy import (
     BLOCK_UNIT,
@@ -91,9 +92,7 @@ def fine_gradient(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int,
         h.r[row] = wp.vec3(0.0)
         return 0, wp.vec3(0.0), wp.mat33(0.0), 0.0
     m_h2 = 1.0 / (w * s.dt * s.dt)
-    g, hess, _g_q, _h_q, _t, _l = vertex_system(m.adjacency, m.bending, m.limits, m.sc, m.air, c.params,
-                                                c.colliders, s.x_n, s.y, s.alpha, s.frame_dt, s.dt, s.x, world,
-                                                local, m_h2)  # fmt: skip
+    g, hess, _g_q, _h_q, _t, _l = vertex_system(m, c, s, world, local, m_h2)
     h.r[row] = -g
     return 1, g, hess, m_h2
 

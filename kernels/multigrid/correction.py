@@ -22,7 +22,7 @@ from cloth_warp.kernels.energy import (
     slide_on_contacts,
     spring_change,
 )
-from cloth_warp.kernels.implicit import ControlIn, Substep, Sweeps
+from cloth_warp.kernels.implicit_types import ControlIn, Substep, Sweeps
 from cloth_warp.kernels.params import Params
 from cloth_warp.kernels.self_collide import pair_members, planar_bounded
 from cloth_warp.kernels.springs import Adjacency, Bending

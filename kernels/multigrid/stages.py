@@ -10,7 +10,7 @@ iterate is ``s.x``). Each skips a world that no longer sweeps (``solve.active``)
 """
 
 import warp as wp
-from cloth_warp.kernels.implicit import ControlIn, Solve, Substep, Sweeps
+from cloth_warp.kernels.implicit_types import ControlIn, Solve, Substep, Sweeps
 from cloth_warp.kernels.params import Params
 
 from .assemble import coarsen_node, prepare_vertex, translation_cloth, translation_vertex

@@ -7,7 +7,7 @@ Stages (``stages.py``), each over a level's nodes: ``restrict_node``, ``smooth_n
 """
 
 import warp as wp
-from cloth_warp.kernels.implicit import Solve
+from cloth_warp.kernels.implicit_types import Solve
 from cloth_warp.kernels.params import Params
 
 from .hierarchy import CENTRE, Hierarchy, fine_weight, fine_window, interpolated, node_index

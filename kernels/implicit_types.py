@@ -1,0 +1,112 @@
+"""The implicit solver's structs, as its stages take them (``kernels/implicit.py``): what the stages read of the
+model and keep across sweeps (``Sweeps``), the control's live values (``ControlIn``), the substep they work on
+(``Substep``), and the item counts of the stages (``Sizes``). A module of its own so that the functions of a vertex's
+energy (``kernels/vertex_energy.py``), the solver's stages and the multigrid's all take the same three structs.
+"""
+
+import warp as wp
+
+from .collide import Colliders
+from .energy import Air, Limits, SelfContacts
+from .forces import Forces
+from .handles import Handles
+from .params import Params
+from .springs import Adjacency, Bending
+
+# Structs and constants only.
+wp.set_module_options({"enable_backward": False, "max_unroll": 1})
+
+
+@wp.struct
+class Colors:
+    """World 0's vertices by colour: colour ``c`` is ``vertex[offsets[c]:offsets[c + 1]]``."""
+
+    offsets: wp.array[int]
+    vertex: wp.array[int]
+    items: wp.array[int]
+    """Items of colour ``c``'s sweep stage: its vertices in every world, ``(offsets[c + 1] - offsets[c]) * worlds``."""
+
+
+@wp.struct
+class Solve:
+    """The per-copy state of the iteration, the settings, and the counters the solver reports."""
+
+    spacing: wp.array[float]
+    """Rest spacing [m] of each vertex of world 0 (its shortest spring): the residual's length scale."""
+    residual: wp.array[float]
+    """Largest relative local correction of the current sweep, per world."""
+    motion: wp.array[float]
+    """Largest motion of a vertex in this step so far, ``|x - x_n|`` over its spacing, per world."""
+    violation: wp.array[float]
+    """Largest stretch past a bound of the current sweep, relative to the bound, per world."""
+    active: wp.array[int]
+    """Whether each world still sweeps in this step."""
+    sweeps: wp.array[int]
+    """Sweeps of each world in this step."""
+    remaining: wp.array[int]
+    """``remaining[0]``: copies still sweeping (the device loop's condition); ``remaining[1]``: the next check's sum."""
+    counters: wp.array2d[int]
+    """Per world: steps, sweeps, steps that reached the cap, sweeps of the last step; shape (worlds, 4)."""
+    reached: wp.array2d[float]
+    """Per world: the residual its last step ended with, the largest a step ended with; shape (worlds, 2)."""
+    load: wp.array[wp.vec3]
+    """Each particle's gradient of its terms but the colliders' at its last sweep: its friction's normal force."""
+    tolerance: float
+    max_sweeps: int
+
+
+SIZES = 5
+Sizes = wp.types.vector(length=SIZES, dtype=int)
+"""The item counts of a substep's stages (:class:`Substep` ``sizes``), by name:"""
+SPAN = 0
+"""A substep's start: every particle, world and multiplier (the largest of their counts)."""
+PARTICLES = 1
+WORLDS = 2
+LIMIT_ITEMS = 3
+"""The limited edges of every world, then every particle (its tethers); 0 without strain bounds."""
+ONE = 4
+COLOR = -1
+"""A sweep stage: once a colour, over the colour's vertices in every world (``Colors.items``)."""
+
+
+@wp.struct
+class Sweeps:
+    """What every stage of the solve reads of the model, and the state it keeps across sweeps: the springs, the
+    bending operator, the strain bounds (their multipliers updated between sweeps), the colours, the self-contact
+    pairs, the wind's terms of the substep (written at its start), the per-copy iteration."""
+
+    adjacency: Adjacency
+    bending: Bending
+    limits: Limits
+    colors: Colors
+    sc: SelfContacts
+    air: Air
+    solve: Solve
+
+
+@wp.struct
+class ControlIn:
+    """The control's live values as the stages read them (``cloth_warp.control.Control``)."""
+
+    params: Params
+    colliders: Colliders
+    handles: Handles
+    forces: Forces
+
+
+@wp.struct
+class Substep:
+    """The substep the stages work on: its start ``x_n`` and last displacement ``dq_n`` (read), its inertial target
+    ``y`` (written by its first stage, read by the sweeps), the iterate ``x`` (the first guess written by the first
+    stage, swept, projected by the last), the displacement ``dq_out`` (written by the last stage), its length ``dt``
+    and end ``alpha`` (a fraction of the frame of length ``frame_dt``), and the item counts of its stages."""
+
+    x_n: wp.array[wp.vec3]
+    dq_n: wp.array[wp.vec3]
+    y: wp.array[wp.vec3]
+    x: wp.array[wp.vec3]
+    dq_out: wp.array[wp.vec3]
+    dt: float
+    alpha: float
+    frame_dt: float
+    sizes: Sizes
