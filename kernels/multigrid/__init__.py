@@ -73,6 +73,8 @@ _FINE_NAMES = (
     "translate_cloths",
     "propose_fine",
     "change_fine",
+    "accept_first",
+    "change_rest_fine",
     "accept_worlds",
     "apply_fine",
 )

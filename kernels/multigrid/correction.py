@@ -1,7 +1,8 @@
 """The correction's line search: each vertex's share of the coarse correction (``propose_vertex``: bounded, kept out
 of the colliders and within the self-contact bounds), the change of the substep's energy for three fractions of it
-(``change_vertex``, summed per world in fixed point), the largest fraction that lowers the energy enough
-(``accept_world``, Armijo), added to the iterate (``apply_vertex``).
+(``change_vertex`` for the whole correction, ``change_rest_vertex`` for the smaller fractions where the whole one is
+not taken, summed per world in fixed point), the largest fraction that lowers the energy enough (``accept_first``,
+``accept_world``, Armijo), added to the iterate (``apply_vertex``).
 
 Stages (``stages.py``): each over a world's vertices, ``accept_world`` once a world.
 """
@@ -92,30 +93,43 @@ def add_change(h: Hierarchy, world: int, k: int, value: float):
     return 0
 
 
-@wp.func(inline=True)
-def change_vertex(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int, local: int):
-    """Vertex ``local``'s part of the change of the substep's energy when every vertex moves by ``t`` times its
-    share ``e`` of the correction, for each ``t`` of ``STEPS``, where its world still sweeps: its own terms
-    (``own_change``) and those of the springs, limited edges and self-contact pairs it owns (the springs and edges to
-    a later vertex, the pairs whose first member it is, both ends moving); summed per world in fixed point (exact,
-    so the same in any order) into ``h.change``. (The parts take the leaf structs: one that is not inlined copies
-    its arguments.)"""
-    if m.solve.active[world] == 0:
+def _change_stage(k0: int, k1: int):
+    """The stage of fractions ``k0 .. k1 - 1`` of ``STEPS`` (``change_vertex``, ``change_rest_vertex``): vertex
+    ``local``'s part of the change of the substep's energy when every vertex moves by ``t`` times its share ``e`` of the
+    correction, for each of those ``t``, where its world still sweeps and has not yet accepted a larger fraction: its
+    own terms (``own_change``) and those of the springs, limited edges and self-contact pairs it owns (the springs and
+    edges to a later vertex, the pairs whose first member it is, both ends moving); summed per world in fixed point
+    (exact, so the same in any order) into ``h.change``; with ``k0 = 0`` the slope ``grad . e`` too."""
+
+    @wp.func(inline=True)
+    def change(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int, local: int):
+        if m.solve.active[world] == 0:
+            return 0
+        if wp.static(k0) > 0 and h.accepted[world] > 0.0:
+            return 0
+        own_change(h, m.bending, m.limits, m.air, c.params, c.colliders, s, world, local, wp.static(k0), wp.static(k1))
+        owned_springs_change(h, m.adjacency, c.params, s, world, local, wp.static(k0), wp.static(k1))
+        if m.limits.edges_per_world > 0:
+            owned_edges_change(h, m.limits, c.params, s, world, local, wp.static(k0), wp.static(k1))
+        if m.sc.enabled != 0:
+            owned_pairs_change(h, m.sc, c.params, s, world, world * c.params.particles_per_world + local,
+                               wp.static(k0), wp.static(k1))  # fmt: skip
         return 0
-    own_change(h, m.bending, m.limits, m.air, c.params, c.colliders, s, world, local)
-    owned_springs_change(h, m.adjacency, c.params, s, world, local)
-    if m.limits.edges_per_world > 0:
-        owned_edges_change(h, m.limits, c.params, s, world, local)
-    if m.sc.enabled != 0:
-        owned_pairs_change(h, m.sc, c.params, s, world, world * c.params.particles_per_world + local)
-    return 0
+
+    return change
+
+
+change_vertex = _change_stage(0, 1)
+"""The whole correction's change (``t = 1``) and the slope: most corrections are taken whole (``accept_first``)."""
+change_rest_vertex = _change_stage(1, STEPS)
+"""The smaller fractions' changes, in a world that did not take the whole correction."""
 
 
 @wp.func(inline=True)
 def own_change(h: Hierarchy, bending: Bending, limits: Limits, air: Air, params: Params, colliders: Colliders,
-               s: Substep, world: int, local: int):  # fmt: skip
+               s: Substep, world: int, local: int, k0: int, k1: int):  # fmt: skip
     """Vertex ``local``'s own terms' change (inertia, bending, wind, colliders, tethers) for each fraction of its
-    share, and its part of the slope ``grad . e``."""
+    share (fractions ``k0 .. k1 - 1``), and with ``k0 = 0`` its part of the slope ``grad . e``."""
     x_n = s.x_n
     dt = s.dt
     ppw = params.particles_per_world
@@ -129,7 +143,8 @@ def own_change(h: Hierarchy, bending: Bending, limits: Limits, air: Air, params:
     inv_h = 1.0 / dt
     if w != 0.0:
         m_h2 = inv_h * inv_h / w
-        add_change(h, world, STEPS, -wp.dot(h.r[row], e))  # h.r holds -grad
+        if k0 == 0:
+            add_change(h, world, STEPS, -wp.dot(h.r[row], e))  # h.r holds -grad
         g_b = wp.vec3(0.0)
         he = wp.vec3(0.0)
         if bending.offsets.shape[0] > 1:
@@ -143,7 +158,7 @@ def own_change(h: Hierarchy, bending: Bending, limits: Limits, air: Air, params:
                 he += (h.e[node_index(h, 0, world, bending.neighbor[k])] - e) * (qij * (kb + kb_h))
         g_i = m_h2 * (xi - s.y[i]) + g_b
         quad = m_h2 * wp.dot(e, e) + wp.dot(e, he)
-        for k in range(STEPS):
+        for k in range(k0, k1):
             t = step_fraction(k)
             change = t * wp.dot(g_i, e) + 0.5 * t * t * quad
             if air.enabled != 0:
@@ -163,7 +178,8 @@ def own_change(h: Hierarchy, bending: Bending, limits: Limits, air: Air, params:
 
 
 @wp.func(inline=True)
-def owned_springs_change(h: Hierarchy, adjacency: Adjacency, params: Params, s: Substep, world: int, local: int):
+def owned_springs_change(h: Hierarchy, adjacency: Adjacency, params: Params, s: Substep, world: int, local: int,
+                         k0: int, k1: int):  # fmt: skip
     """The change of vertex ``local``'s springs to a later vertex, both ends moving by their shares of ``e``."""
     x_n = s.x_n
     base = world * params.particles_per_world
@@ -177,7 +193,7 @@ def owned_springs_change(h: Hierarchy, adjacency: Adjacency, params: Params, s: 
             mat = mb + adjacency.material[k]
             rel = e - h.e[node_index(h, 0, world, jl)]
             if wp.length_sq(rel) > 0.0:
-                for q in range(STEPS):
+                for q in range(k0, k1):
                     change = spring_change(s.x[i] - s.x[j], rel * step_fraction(q), adjacency.rest[k],
                                            wp.length(x_n[i] - x_n[j]), params.material_ke[mat],
                                            params.material_kd[mat] * (1.0 / s.dt))  # fmt: skip
@@ -186,7 +202,8 @@ def owned_springs_change(h: Hierarchy, adjacency: Adjacency, params: Params, s: 
 
 
 @wp.func(inline=True)
-def owned_edges_change(h: Hierarchy, limits: Limits, params: Params, s: Substep, world: int, local: int):
+def owned_edges_change(h: Hierarchy, limits: Limits, params: Params, s: Substep, world: int, local: int, k0: int,
+                       k1: int):  # fmt: skip
     """The change of vertex ``local``'s limited edges to a later vertex (their augmented Lagrangian terms)."""
     base = world * params.particles_per_world
     i = base + local
@@ -204,7 +221,7 @@ def owned_edges_change(h: Hierarchy, limits: Limits, params: Params, s: Substep,
                 rel = e - h.e[node_index(h, 0, world, jl)]
                 inv_h = 1.0 / s.dt
                 m_h2e = inv_h * inv_h / wa
-                for q in range(STEPS):
+                for q in range(k0, k1):
                     change = limit_change(s.x[i] - s.x[j], rel * step_fraction(q), limits.edge_rest[ed],
                                           limits.edge_limit[ed], limits.edge_lambda[eb + ed],
                                           edge_penalty(limits, params, ed, mb, m_h2e))  # fmt: skip
@@ -213,7 +230,8 @@ def owned_edges_change(h: Hierarchy, limits: Limits, params: Params, s: Substep,
 
 
 @wp.func(inline=True)
-def owned_pairs_change(h: Hierarchy, sc: SelfContacts, params: Params, s: Substep, world: int, i: int):
+def owned_pairs_change(h: Hierarchy, sc: SelfContacts, params: Params, s: Substep, world: int, i: int, k0: int,
+                       k1: int):  # fmt: skip
     """The change of the self-contact pairs whose first member is particle ``i``, every member moving."""
     base = world * params.particles_per_world
     for k in range(sc.pairs.count[i]):
@@ -224,7 +242,7 @@ def owned_pairs_change(h: Hierarchy, sc: SelfContacts, params: Params, s: Subste
             e1 = h.e[node_index(h, 0, world, idx[1] - base)]
             e2 = h.e[node_index(h, 0, world, idx[2] - base)]
             e3 = h.e[node_index(h, 0, world, idx[3] - base)]
-            for q in range(STEPS):
+            for q in range(k0, k1):
                 t = step_fraction(q)
                 change = pair_change(sc, params, s.x, s.x_n, s.dt, idx, is_vt, e0 * t, e1 * t, e2 * t, e3 * t)
                 add_change(h, world, q, change)
@@ -232,16 +250,29 @@ def owned_pairs_change(h: Hierarchy, sc: SelfContacts, params: Params, s: Subste
 
 
 @wp.func(inline=True)
-def accept_world(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int, item: int):
-    """The largest fraction of the correction that lowers the world's energy enough (Armijo; 0 if none, and in a
-    world that no longer sweeps) into ``h.accepted``; its sums are reset. A smooth correction from the linearised
-    energy can raise the energy where the linearisation fails (contacts, folds), and the sweeps would undo it and
-    the two cycle."""
-    t_ok = float(0.0)  # noqa: UP018 - a Warp variable the loop changes, not a constant
+def accept_first(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int, item: int):
+    """Whether the whole correction lowers the world's energy enough (Armijo) into ``h.accepted`` (1, else 0): where
+    it does, the smaller fractions are not evaluated (``change_rest_vertex``); they would not be taken."""
+    t_ok = float(0.0)  # noqa: UP018 - a Warp variable the branch changes, not a constant
     if m.solve.active[world] != 0:
         slope = float(h.change[world, STEPS]) / ENERGY_UNIT
+        if slope < 0.0 and float(h.change[world, 0]) / ENERGY_UNIT <= CORRECTION_ARMIJO * step_fraction(0) * slope:
+            t_ok = step_fraction(0)
+    h.accepted[world] = t_ok
+    return 0
+
+
+@wp.func(inline=True)
+def accept_world(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int, item: int):
+    """The largest fraction of the correction that lowers the world's energy enough (Armijo; 0 if none, and in a
+    world that no longer sweeps) into ``h.accepted``: the whole one if ``accept_first`` took it, else the largest of
+    the smaller ones; its sums are reset. A smooth correction from the linearised energy can raise the energy where
+    the linearisation fails (contacts, folds), and the sweeps would undo it and the two cycle."""
+    t_ok = h.accepted[world]
+    if m.solve.active[world] != 0 and t_ok == 0.0:
+        slope = float(h.change[world, STEPS]) / ENERGY_UNIT
         if slope < 0.0:
-            for k in range(STEPS):
+            for k in range(STEPS - 1):
                 t = step_fraction(STEPS - 1 - k)
                 if float(h.change[world, STEPS - 1 - k]) / ENERGY_UNIT <= CORRECTION_ARMIJO * t * slope:
                     t_ok = t

@@ -14,7 +14,7 @@ from cloth_warp.kernels.implicit_types import ControlIn, Solve, Substep, Sweeps
 from cloth_warp.kernels.params import Params
 
 from .assemble import coarsen_node, prepare_vertex, translation_cloth, translation_vertex
-from .correction import accept_world, apply_vertex, change_vertex, propose_vertex
+from .correction import accept_first, accept_world, apply_vertex, change_rest_vertex, change_vertex, propose_vertex
 from .hierarchy import COARSEST_SWEEPS, Hierarchy
 from .vcycle import prolong_node, restrict_node, smooth_node
 
@@ -28,6 +28,8 @@ FINE_STAGES = (
     translation_cloth,
     propose_vertex,
     change_vertex,
+    accept_first,
+    change_rest_vertex,
     accept_world,
     apply_vertex,
 )
@@ -35,7 +37,9 @@ COARSEN, RESTRICT, SMOOTH, PROLONG = range(len(LEVEL_STAGES))
 """The level stages' numbers in a schedule's rows."""
 FINE = len(LEVEL_STAGES)
 """The first fine stage's number (fine stage ``k`` is ``FINE + k``)."""
-PREPARE, TRANSLATE, TRANSLATE_CLOTHS, PROPOSE, CHANGE, ACCEPT, APPLY = range(FINE, FINE + len(FINE_STAGES))
+PREPARE, TRANSLATE, TRANSLATE_CLOTHS, PROPOSE, CHANGE, ACCEPT_FIRST, CHANGE_REST, ACCEPT, APPLY = range(
+    FINE, FINE + len(FINE_STAGES)
+)
 
 
 def schedule(sizes, colors, translation: bool, particles_per_world: int, cloths: int) -> list:
@@ -45,8 +49,9 @@ def schedule(sizes, colors, translation: bool, particles_per_world: int, cloths:
     With a grid (``sizes``: each level's ``(n0, n1)``; ``colors``: each level's colours' ``(start, count)``): the fine
     system, every coarse level's (where its world assembles), the residual restricted down with a forward smoothing
     on each level, ``COARSEST_SWEEPS`` on the coarsest, the correction prolonged up with a backward smoothing; with
-    ``translation``, each cloth's translation. Then the line search: each vertex's share, the energy's change, the
-    fraction accepted, added to the iterate."""
+    ``translation``, each cloth's translation. Then the line search: each vertex's share, the energy's change for
+    the whole correction, whether it is taken, the smaller fractions' changes where it is not, the fraction
+    accepted, added to the iterate."""
     rows = []
 
     def smooth(l: int, backward: bool):
@@ -71,7 +76,8 @@ def schedule(sizes, colors, translation: bool, particles_per_world: int, cloths:
         for l in range(top - 1, 0, -1):
             rows.append((PROLONG, l, 0, nodes[l]))
             smooth(l, backward=True)
-    rows += [(PROPOSE, 0, 0, particles_per_world), (CHANGE, 0, 0, particles_per_world), (ACCEPT, 0, 0, 1)]
+    rows += [(PROPOSE, 0, 0, particles_per_world), (CHANGE, 0, 0, particles_per_world), (ACCEPT_FIRST, 0, 0, 1)]
+    rows += [(CHANGE_REST, 0, 0, particles_per_world), (ACCEPT, 0, 0, 1)]
     rows.append((APPLY, 0, 0, particles_per_world))
     return rows
 
