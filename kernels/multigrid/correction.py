@@ -8,10 +8,9 @@ Stages (``stages.py``): each over a world's vertices, ``accept_world`` once a wo
 """
 
 import warp as wp
-from cloth_warp.kernels.collide import Colliders, collider_count, project_out_particle
+from cloth_warp.kernels.collide import collider_count, project_out_particle
 from cloth_warp.kernels.energy import (
     LIMIT_STIFFNESS,
-    Air,
     Limits,
     SelfContacts,
     collider_change,
@@ -26,7 +25,7 @@ from cloth_warp.kernels.energy import (
 from cloth_warp.kernels.implicit_types import ControlIn, Substep, Sweeps
 from cloth_warp.kernels.params import Params
 from cloth_warp.kernels.self_collide import pair_members, planar_bounded
-from cloth_warp.kernels.springs import Adjacency, Bending
+from cloth_warp.kernels.springs import Adjacency
 
 from .hierarchy import (
     CORRECTION_ARMIJO,
@@ -107,7 +106,7 @@ def _change_stage(k0: int, k1: int):
             return 0
         if wp.static(k0) > 0 and h.accepted[world] > 0.0:
             return 0
-        own_change(h, m.bending, m.limits, m.air, c.params, c.colliders, s, world, local, wp.static(k0), wp.static(k1))
+        own_change(h, m, c, s, world, local, wp.static(k0), wp.static(k1))
         owned_springs_change(h, m.adjacency, c.params, s, world, local, wp.static(k0), wp.static(k1))
         if m.limits.edges_per_world > 0:
             owned_edges_change(h, m.limits, c.params, s, world, local, wp.static(k0), wp.static(k1))
@@ -126,16 +125,15 @@ change_rest_vertex = _change_stage(1, STEPS)
 
 
 @wp.func(inline=True)
-def own_change(h: Hierarchy, bending: Bending, limits: Limits, air: Air, params: Params, colliders: Colliders,
-               s: Substep, world: int, local: int, k0: int, k1: int):  # fmt: skip
+def own_change(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int, local: int, k0: int, k1: int):
     """Vertex ``local``'s own terms' change (inertia, bending, wind, colliders, tethers) for each fraction of its
     share (fractions ``k0 .. k1 - 1``), and with ``k0 = 0`` its part of the slope ``grad . e``."""
     x_n = s.x_n
     dt = s.dt
-    ppw = params.particles_per_world
+    ppw = c.params.particles_per_world
     base = world * ppw
     i = base + local
-    w = params.inv_mass[i]
+    w = c.params.inv_mass[i]
     row = node_index(h, 0, world, local)
     e = h.e[row]
     xi = s.x[i]
@@ -147,32 +145,34 @@ def own_change(h: Hierarchy, bending: Bending, limits: Limits, air: Air, params:
             add_change(h, world, STEPS, -wp.dot(h.r[row], e))  # h.r holds -grad
         g_b = wp.vec3(0.0)
         he = wp.vec3(0.0)
-        if bending.offsets.shape[0] > 1:
-            cb = world * params.cloths_per_world + bending.cloth[local]
-            kb = params.bend_ke[cb]
-            kb_h = params.bend_kd[cb] * inv_h
-            for k in range(bending.offsets[local], bending.offsets[local + 1]):
-                j = base + bending.neighbor[k]
-                qij = bending.weight[k]
+        if m.bending.offsets.shape[0] > 1:
+            cb = world * c.params.cloths_per_world + m.bending.cloth[local]
+            kb = c.params.bend_ke[cb]
+            kb_h = c.params.bend_kd[cb] * inv_h
+            for k in range(m.bending.offsets[local], m.bending.offsets[local + 1]):
+                j = base + m.bending.neighbor[k]
+                qij = m.bending.weight[k]
                 g_b += qij * (kb * (s.x[j] - xi) + kb_h * ((s.x[j] - x_n[j]) - (xi - xni)))
-                he += (h.e[node_index(h, 0, world, bending.neighbor[k])] - e) * (qij * (kb + kb_h))
+                he += (h.e[node_index(h, 0, world, m.bending.neighbor[k])] - e) * (qij * (kb + kb_h))
         g_i = m_h2 * (xi - s.y[i]) + g_b
         quad = m_h2 * wp.dot(e, e) + wp.dot(e, he)
         for k in range(k0, k1):
             t = step_fraction(k)
             change = t * wp.dot(g_i, e) + 0.5 * t * t * quad
-            if air.enabled != 0:
-                ce = air.c[i] * e
-                change += t * wp.dot(air.c[i] * (xi - xni) * inv_h - air.b[i], e) + 0.5 * t * t * inv_h * wp.dot(e, ce)
-            if collider_count(colliders, world) > 0:
-                change += collider_change(colliders, i, xi, xi - xni, e * t, params.radius[i], 1.0 / w, world,
+            if m.air.enabled != 0:
+                ce = m.air.c[i] * e
+                change += t * wp.dot(m.air.c[i] * (xi - xni) * inv_h - m.air.b[i], e) + 0.5 * t * t * inv_h * wp.dot(
+                    e, ce
+                )
+            if collider_count(c.colliders, world) > 0:
+                change += collider_change(c.colliders, i, xi, xi - xni, e * t, c.params.radius[i], 1.0 / w, world,
                                           s.alpha, s.frame_dt, dt, h.load[i])  # fmt: skip
-            if limits.tethers_per_world > 0:
-                tb = world * limits.tethers_per_world
-                for q in range(limits.tether_offsets[local], limits.tether_offsets[local + 1]):
-                    pin = s.x[base + limits.tether_pin[q]]
-                    change += limit_change(xi - pin, e * t, limits.tether_rest[q], limits.tether_limit[q],
-                                           limits.tether_lambda[tb + q], LIMIT_STIFFNESS * m_h2)  # fmt: skip
+            if m.limits.tethers_per_world > 0:
+                tb = world * m.limits.tethers_per_world
+                for q in range(m.limits.tether_offsets[local], m.limits.tether_offsets[local + 1]):
+                    pin = s.x[base + m.limits.tether_pin[q]]
+                    change += limit_change(xi - pin, e * t, m.limits.tether_rest[q], m.limits.tether_limit[q],
+                                           m.limits.tether_lambda[tb + q], LIMIT_STIFFNESS * m_h2)  # fmt: skip
             add_change(h, world, k, change)
     return 0
 
