@@ -141,6 +141,14 @@ def slide_on_contacts(colliders: Colliders, i: int, xi: wp.vec3, r: float, world
 
 
 @wp.func
+def contact_scales(r: float, mass: float, dt: float):
+    """The collider terms' scales for a particle of radius ``r`` and ``mass`` in a substep ``dt``: friction's slip
+    velocity reach ``eps`` [m], the contact band ``dh`` [m] and the barrier's stiffness ``kappa`` [N/m]."""
+    dh = contact_band(r)
+    return FRICTION_VELOCITY * dt, dh, CONTACT_LOAD * mass / dh
+
+
+@wp.func
 def collider_blocks(colliders: Colliders, i: int, xi: wp.vec3, dxi: wp.vec3, r: float, mass: float, world: int,
                     alpha: float, frame_dt: float, dt: float, load: wp.vec3):  # fmt: skip
     """The contact terms of every collider of ``world`` (spheres, planes, meshes: ``query_collider``) whose contact
@@ -150,9 +158,7 @@ def collider_blocks(colliders: Colliders, i: int, xi: wp.vec3, dxi: wp.vec3, r: 
     g = wp.vec3(0.0)
     h = wp.mat33(0.0)
     touching = int(0)  # noqa: UP018 - a Warp variable the loop changes, not a constant
-    eps = FRICTION_VELOCITY * dt
-    dh = contact_band(r)
-    kappa = CONTACT_LOAD * mass / dh
+    eps, dh, kappa = contact_scales(r, mass, dt)
     for k in range(collider_count(colliders, world)):
         d, n, v, mu, _e = query_collider(colliders, world, k, i, xi, r, alpha, frame_dt)
         if d < 2.0 * dh:
@@ -214,9 +220,7 @@ def collider_change(colliders: Colliders, i: int, xi: wp.vec3, dxi: wp.vec3, ste
     """The change of every contact term of ``world`` when particle ``i`` at ``xi`` (moved ``dxi`` this substep) moves
     by ``step`` (the terms of :func:`collider_blocks`)."""
     change = float(0.0)  # noqa: UP018 - a Warp variable the loop changes, not a constant
-    eps = FRICTION_VELOCITY * dt
-    dh = contact_band(r)
-    kappa = CONTACT_LOAD * mass / dh
+    eps, dh, kappa = contact_scales(r, mass, dt)
     for k in range(collider_count(colliders, world)):
         d0, n, v, mu, _e = query_collider(colliders, world, k, i, xi, r, alpha, frame_dt)
         d1 = moved_distance(colliders, world, k, i, xi, step, d0, r, alpha)

@@ -11,8 +11,6 @@ import warp as wp
 from cloth_warp.kernels.collide import collider_count, project_out_particle
 from cloth_warp.kernels.energy import (
     LIMIT_STIFFNESS,
-    Limits,
-    SelfContacts,
     collider_change,
     contact_band,
     contact_depth,
@@ -23,9 +21,7 @@ from cloth_warp.kernels.energy import (
     spring_change,
 )
 from cloth_warp.kernels.implicit_types import ControlIn, Substep, Sweeps
-from cloth_warp.kernels.params import Params
 from cloth_warp.kernels.self_collide import pair_members, planar_bounded
-from cloth_warp.kernels.springs import Adjacency
 
 from .hierarchy import (
     CORRECTION_ARMIJO,
@@ -107,12 +103,11 @@ def _change_stage(k0: int, k1: int):
         if wp.static(k0) > 0 and h.accepted[world] > 0.0:
             return 0
         own_change(h, m, c, s, world, local, wp.static(k0), wp.static(k1))
-        owned_springs_change(h, m.adjacency, c.params, s, world, local, wp.static(k0), wp.static(k1))
+        owned_springs_change(h, m, c, s, world, local, wp.static(k0), wp.static(k1))
         if m.limits.edges_per_world > 0:
-            owned_edges_change(h, m.limits, c.params, s, world, local, wp.static(k0), wp.static(k1))
+            owned_edges_change(h, m, c, s, world, local, wp.static(k0), wp.static(k1))
         if m.sc.enabled != 0:
-            owned_pairs_change(h, m.sc, c.params, s, world, world * c.params.particles_per_world + local,
-                               wp.static(k0), wp.static(k1))  # fmt: skip
+            owned_pairs_change(h, m, c, s, world, local, wp.static(k0), wp.static(k1))
         return 0
 
     return change
@@ -178,65 +173,63 @@ def own_change(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int, lo
 
 
 @wp.func(inline=True)
-def owned_springs_change(h: Hierarchy, adjacency: Adjacency, params: Params, s: Substep, world: int, local: int,
-                         k0: int, k1: int):  # fmt: skip
+def owned_springs_change(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int, local: int, k0: int, k1: int):
     """The change of vertex ``local``'s springs to a later vertex, both ends moving by their shares of ``e``."""
     x_n = s.x_n
-    base = world * params.particles_per_world
+    base = world * c.params.particles_per_world
     i = base + local
     e = h.e[node_index(h, 0, world, local)]
-    mb = world * params.materials_per_world
-    for k in range(adjacency.offsets[local], adjacency.offsets[local + 1]):
-        jl = adjacency.neighbor[k]
+    mb = world * c.params.materials_per_world
+    for k in range(m.adjacency.offsets[local], m.adjacency.offsets[local + 1]):
+        jl = m.adjacency.neighbor[k]
         if jl > local:
             j = base + jl
-            mat = mb + adjacency.material[k]
+            mat = mb + m.adjacency.material[k]
             rel = e - h.e[node_index(h, 0, world, jl)]
             if wp.length_sq(rel) > 0.0:
                 for q in range(k0, k1):
-                    change = spring_change(s.x[i] - s.x[j], rel * step_fraction(q), adjacency.rest[k],
-                                           wp.length(x_n[i] - x_n[j]), params.material_ke[mat],
-                                           params.material_kd[mat] * (1.0 / s.dt))  # fmt: skip
+                    change = spring_change(s.x[i] - s.x[j], rel * step_fraction(q), m.adjacency.rest[k],
+                                           wp.length(x_n[i] - x_n[j]), c.params.material_ke[mat],
+                                           c.params.material_kd[mat] * (1.0 / s.dt))  # fmt: skip
                     add_change(h, world, q, change)
     return 0
 
 
 @wp.func(inline=True)
-def owned_edges_change(h: Hierarchy, limits: Limits, params: Params, s: Substep, world: int, local: int, k0: int,
-                       k1: int):  # fmt: skip
+def owned_edges_change(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int, local: int, k0: int, k1: int):
     """The change of vertex ``local``'s limited edges to a later vertex (their augmented Lagrangian terms)."""
-    base = world * params.particles_per_world
+    base = world * c.params.particles_per_world
     i = base + local
     e = h.e[node_index(h, 0, world, local)]
-    mb = world * params.materials_per_world
-    eb = world * limits.edges_per_world
-    w = params.inv_mass[i]
-    for k in range(limits.offsets[local], limits.offsets[local + 1]):
-        jl = limits.other[k]
+    mb = world * c.params.materials_per_world
+    eb = world * m.limits.edges_per_world
+    w = c.params.inv_mass[i]
+    for k in range(m.limits.offsets[local], m.limits.offsets[local + 1]):
+        jl = m.limits.other[k]
         if jl > local:
             j = base + jl
-            ed = limits.edge[k]
-            wa = wp.max(w, params.inv_mass[j])
+            ed = m.limits.edge[k]
+            wa = wp.max(w, c.params.inv_mass[j])
             if wa > 0.0:
                 rel = e - h.e[node_index(h, 0, world, jl)]
                 inv_h = 1.0 / s.dt
                 m_h2e = inv_h * inv_h / wa
                 for q in range(k0, k1):
-                    change = limit_change(s.x[i] - s.x[j], rel * step_fraction(q), limits.edge_rest[ed],
-                                          limits.edge_limit[ed], limits.edge_lambda[eb + ed],
-                                          edge_penalty(limits, params, ed, mb, m_h2e))  # fmt: skip
+                    change = limit_change(s.x[i] - s.x[j], rel * step_fraction(q), m.limits.edge_rest[ed],
+                                          m.limits.edge_limit[ed], m.limits.edge_lambda[eb + ed],
+                                          edge_penalty(m.limits, c.params, ed, mb, m_h2e))  # fmt: skip
                     add_change(h, world, q, change)
     return 0
 
 
 @wp.func(inline=True)
-def owned_pairs_change(h: Hierarchy, sc: SelfContacts, params: Params, s: Substep, world: int, i: int, k0: int,
-                       k1: int):  # fmt: skip
-    """The change of the self-contact pairs whose first member is particle ``i``, every member moving."""
-    base = world * params.particles_per_world
-    for k in range(sc.pairs.count[i]):
-        pid = sc.pairs.pair[i, k]
-        idx, is_vt = pair_members(sc.topo, sc.lists, sc.pairs, pid)
+def owned_pairs_change(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int, local: int, k0: int, k1: int):
+    """The change of the self-contact pairs whose first member is vertex ``local``, every member moving."""
+    base = world * c.params.particles_per_world
+    i = base + local
+    for k in range(m.sc.pairs.count[i]):
+        pid = m.sc.pairs.pair[i, k]
+        idx, is_vt = pair_members(m.sc.topo, m.sc.lists, m.sc.pairs, pid)
         if wp.min(wp.min(idx[0], idx[1]), wp.min(idx[2], idx[3])) == i:
             e0 = h.e[node_index(h, 0, world, idx[0] - base)]
             e1 = h.e[node_index(h, 0, world, idx[1] - base)]
@@ -244,7 +237,7 @@ def owned_pairs_change(h: Hierarchy, sc: SelfContacts, params: Params, s: Subste
             e3 = h.e[node_index(h, 0, world, idx[3] - base)]
             for q in range(k0, k1):
                 t = step_fraction(q)
-                change = pair_change(sc, params, s.x, s.x_n, s.dt, idx, is_vt, e0 * t, e1 * t, e2 * t, e3 * t)
+                change = pair_change(m.sc, c.params, s.x, s.x_n, s.dt, idx, is_vt, e0 * t, e1 * t, e2 * t, e3 * t)
                 add_change(h, world, q, change)
     return 0
 
