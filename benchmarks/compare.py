@@ -41,8 +41,13 @@ def _one(python: str, root: str, device: str, case: str, inner: int) -> dict:
         ]
         subprocess.run(cmd, cwd=root, check=True, capture_output=True, text=True)
         records = [json.loads(line) for line in open(out)]
-    (record,) = [r for r in records if r["case"] == case]
-    return record
+    found = [r for r in records if r["case"] == case]
+    if len(found) != 1:
+        # benchmarks.run skips a name it does not know (a --quick case, a size the device leaves out).
+        print(f"benchmarks.compare: --cases {case!r} is not a case of benchmarks.run --device {device} in {root}",
+              file=sys.stderr)  # fmt: skip
+        sys.exit(2)
+    return found[0]
 
 
 def _git_head(root: str):
