@@ -22,6 +22,8 @@ from .render import capture_frame, frames_from_simulator
 from .usd import UsdWriter, check_join, check_output_path, join_frames, partial_path
 
 _STOP_SIGNALS = {signal.SIGINT, signal.SIGTERM}
+_WAKE_INTERVAL = 0.5
+"""Seconds between the writer thread's checks of its queue when no wake-up came."""
 
 
 @contextlib.contextmanager
@@ -90,7 +92,14 @@ class FrameExporter:
 
     def _run(self):
         while True:
-            item = self.work.get()
+            # A timed wait: a signal whose Python handler was already pending when the simulating thread held the
+            # signals still raises inside its queue operation, and can leave a frame (or the final None) queued
+            # without its wake-up (seen under load: a run that never exited after Ctrl-C). The item is in the
+            # queue all the same; waking every half second, the thread finds it.
+            try:
+                item = self.work.get(timeout=_WAKE_INTERVAL)
+            except queue.Empty:
+                continue
             if item is None:
                 return
             time_code, k, event, dt, colliders = item
