@@ -1,7 +1,8 @@
-"""The terms of the backward Euler energy a substep minimises, seen from one vertex (``kernels/implicit.py`` sweeps
-them, ``kernels/multigrid.py`` assembles them into a linear system): for each term its gradient and positive
-semi-definite Hessian block, and the change of its value when the vertex moves (a difference computed without
-cancellation, which a line search in float32 needs). The contact terms are in ``kernels/contact_energy.py``.
+"""The terms of the backward Euler energy a substep minimises, seen from one vertex (``kernels/vertex_energy.py``
+sums them into a vertex's block, which ``kernels/implicit.py`` sweeps and ``kernels/multigrid/`` assembles into a
+linear system): for each term its gradient and positive semi-definite Hessian block, and the change of its value
+when the vertex moves (a difference computed without cancellation, which a line search in float32 needs). The
+contact terms are in ``kernels/contact_energy.py``.
 
 The energy of a substep of length ``h`` from ``x_n``:
 

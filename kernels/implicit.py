@@ -14,7 +14,7 @@ its own 3x3 block, the others held, backtracked (Armijo) on its energy and kept 
 self-contact bounds; vertices of one colour (which share no spring, bending stencil or limited edge) in parallel,
 the colours in sequence (Gauss-Seidel). Spring Hessians are clamped to be positive semi-definite, so every block
 is positive definite (``m / h^2`` at least). Every ``SWEEPS_PER_ITERATION`` sweeps a coarse correction
-(``kernels/multigrid.py``) removes the smooth error, then the multipliers are updated and the copies checked.
+(``kernels/multigrid/``) removes the smooth error, then the multipliers are updated and the copies checked.
 
 Each batch copy iterates until its **residual** is below the tolerance: the largest remaining local Newton step of
 the iteration, ``|H_ii^-1 grad_i|`` (as far as the contacts let the vertex go), over the largest motion of a vertex
@@ -469,7 +469,7 @@ class Stage(NamedTuple):
 
 CORRECTION = Stage(None, None, ONE)
 """The coarse correction after the sweeps: ``Multigrid.correction``'s launches, ``correction_serial`` in one thread
-(``kernels/multigrid.py``)."""
+(``kernels/multigrid/stages.py``)."""
 
 BEGIN = (Stage(begin_stage, begin_step, SPAN),)
 """A substep's start: the inertial target and first guess, the copies' loops, the multipliers reset."""

@@ -1,5 +1,6 @@
 """An unconditionally stable integrator: backward Euler solved to a tolerance by vertex block descent with a
-geometric multigrid correction (kernels in ``kernels/implicit.py``, ``kernels/energy.py``, ``kernels/multigrid.py``).
+geometric multigrid correction (kernels in ``kernels/implicit.py``,
+``kernels/vertex_energy.py``, ``kernels/energy.py``, ``kernels/multigrid/``).
 
 Neither stiffness nor damping bounds its step: the springs, the bending operator and their damping are all
 implicit, and so are the contacts (each collider an IPC log barrier within a contact band, with IPC's lagged
