@@ -17,11 +17,6 @@ DETECT_MARGIN = wp.constant(0.01)
 WALK_STEPS = 8
 """Most steps across an edge a query walks from its tracked face (a particle moves far less than a face a substep)."""
 
-# Closest features of a triangle (v0, v1, v2): its inside, a vertex, or an edge (edge e joins v_e and v_(e+1)).
-FEATURE_FACE = 0
-FEATURE_VERTEX = 1  # + vertex index: 1, 2, 3
-FEATURE_EDGE = 4  # + edge index: 4, 5, 6
-
 
 @wp.struct
 class MeshInfo:

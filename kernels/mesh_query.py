@@ -20,9 +20,6 @@ import warp as wp
 from .collider_types import (
     DETECT_MARGIN,
     FAR,
-    FEATURE_EDGE,
-    FEATURE_FACE,
-    FEATURE_VERTEX,
     MESH_QUERY_MARGIN,
     WALK_STEPS,
     Colliders,
@@ -30,51 +27,13 @@ from .collider_types import (
     MeshPose,
 )
 from .params import Params
+from .triangle import FEATURE_EDGE, FEATURE_FACE, FEATURE_VERTEX, closest_on_triangle
 
 wp.set_module_options({"enable_backward": False})
 
 
 # ----------------------------------------------------------------------------------------------------
 # Meshes.
-
-
-@wp.func
-def closest_on_triangle(a: wp.vec3, b: wp.vec3, c: wp.vec3, p: wp.vec3):
-    """The closest point of triangle ``abc`` to ``p`` as barycentric weights of ``a, b, c``, and its feature
-    (``FEATURE_FACE``, ``FEATURE_VERTEX + k``, ``FEATURE_EDGE + e``); Ericson, Real-Time Collision Detection 5.1.5."""
-    ab = b - a
-    ac = c - a
-    ap = p - a
-    d1 = wp.dot(ab, ap)
-    d2 = wp.dot(ac, ap)
-    if d1 <= 0.0 and d2 <= 0.0:
-        return wp.vec3(1.0, 0.0, 0.0), FEATURE_VERTEX
-    bp = p - b
-    d3 = wp.dot(ab, bp)
-    d4 = wp.dot(ac, bp)
-    if d3 >= 0.0 and d4 <= d3:
-        return wp.vec3(0.0, 1.0, 0.0), FEATURE_VERTEX + 1
-    vc = d1 * d4 - d3 * d2
-    if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
-        v = d1 / (d1 - d3)
-        return wp.vec3(1.0 - v, v, 0.0), FEATURE_EDGE
-    cp = p - c
-    d5 = wp.dot(ab, cp)
-    d6 = wp.dot(ac, cp)
-    if d6 >= 0.0 and d5 <= d6:
-        return wp.vec3(0.0, 0.0, 1.0), FEATURE_VERTEX + 2
-    vb = d5 * d2 - d1 * d6
-    if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
-        w = d2 / (d2 - d6)
-        return wp.vec3(1.0 - w, 0.0, w), FEATURE_EDGE + 2
-    va = d3 * d6 - d5 * d4
-    if va <= 0.0 and d4 - d3 >= 0.0 and d5 - d6 >= 0.0:
-        w = (d4 - d3) / ((d4 - d3) + (d5 - d6))
-        return wp.vec3(0.0, 1.0 - w, w), FEATURE_EDGE + 1
-    denom = 1.0 / (va + vb + vc)
-    v = vb * denom
-    w = vc * denom
-    return wp.vec3(1.0 - v - w, v, w), FEATURE_FACE
 
 
 @wp.func

@@ -36,6 +36,7 @@ Bounds use float ``atomic_min``, also order independent.
 import warp as wp
 
 from .params import Params
+from .triangle import closest_on_triangle
 
 wp.set_module_options({"enable_backward": False})
 
@@ -120,49 +121,8 @@ class Corrections:
 
 
 @wp.func
-def triangle_barycentric(p: wp.vec3, a: wp.vec3, b: wp.vec3, c: wp.vec3):
-    """Barycentric weights of the point of triangle ``abc`` closest to ``p`` (Ericson, Real-Time Collision
-    Detection 5.1.5)."""
-    ab = b - a
-    ac = c - a
-    ap = p - a
-    d1 = wp.dot(ab, ap)
-    d2 = wp.dot(ac, ap)
-    if d1 <= 0.0 and d2 <= 0.0:
-        return wp.vec3(1.0, 0.0, 0.0)
-    bp = p - b
-    d3 = wp.dot(ab, bp)
-    d4 = wp.dot(ac, bp)
-    if d3 >= 0.0 and d4 <= d3:
-        return wp.vec3(0.0, 1.0, 0.0)
-    vc = d1 * d4 - d3 * d2
-    if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
-        v = d1 / (d1 - d3)
-        return wp.vec3(1.0 - v, v, 0.0)
-    cp = p - c
-    d5 = wp.dot(ab, cp)
-    d6 = wp.dot(ac, cp)
-    if d6 >= 0.0 and d5 <= d6:
-        return wp.vec3(0.0, 0.0, 1.0)
-    vb = d5 * d2 - d1 * d6
-    if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
-        w = d2 / (d2 - d6)
-        return wp.vec3(1.0 - w, 0.0, w)
-    va = d3 * d6 - d5 * d4
-    if va <= 0.0 and (d4 - d3) >= 0.0 and (d5 - d6) >= 0.0:
-        w = (d4 - d3) / ((d4 - d3) + (d5 - d6))
-        return wp.vec3(0.0, 1.0 - w, w)
-    total = va + vb + vc
-    if total <= 0.0:  # a degenerate (zero-area) triangle: its first vertex
-        return wp.vec3(1.0, 0.0, 0.0)
-    v = vb / total
-    w = vc / total
-    return wp.vec3(1.0 - v - w, v, w)
-
-
-@wp.func
 def vt_distance(p: wp.vec3, a: wp.vec3, b: wp.vec3, c: wp.vec3):
-    bary = triangle_barycentric(p, a, b, c)
+    bary, _feature = closest_on_triangle(a, b, c, p)
     return wp.length(p - (a * bary[0] + b * bary[1] + c * bary[2]))
 
 
@@ -404,7 +364,7 @@ def pair_geometry_of(p0: wp.vec3, p1: wp.vec3, p2: wp.vec3, p3: wp.vec3, is_vt: 
     is the gap from the second primitive's closest point to the first's, ``distance`` its length and ``normal`` its
     direction (a VT pair touching: its triangle's normal on the vertex's side; an EE pair touching: zero)."""
     if is_vt != 0:
-        bary = triangle_barycentric(p0, p1, p2, p3)
+        bary, _feature = closest_on_triangle(p1, p2, p3, p0)
         gap = p0 - (p1 * bary[0] + p2 * bary[1] + p3 * bary[2])
         d = wp.length(gap)
         n = wp.vec3(0.0)
