@@ -153,14 +153,18 @@ def test_a_shard_that_blows_up_is_named_and_not_retried(tmp_path):
     kept = re.search(rf"kept in {re.escape(str(tmp_path / 'run.usda'))} \((.*)\)$", message)
     assert message.count("kept in") == 1 and kept, message
     # The finished shards' copies, the failed shard's frames before the blow-up and the frames so far of shard 3
-    # (running beside it, then stopped), in one valid stage, as the message says.
+    # (running beside it, then stopped: none yet where the machine is busy and it had not finished its first frame),
+    # in one valid stage, as the message says.
     ends = kept_ends(kept[1], 8)
-    assert ends[:6] == [FRAMES] * 4 + [0, 0] and ends[6] == ends[7] <= FRAMES, ends
+    assert ends[:6] == [FRAMES] * 4 + [0, 0] and ends[6] == ends[7], ends
+    assert ends[6] is None or ends[6] <= FRAMES, ends
     stage = validate_usd(tmp_path / "run.usda")
-    samples = {
-        k: stage.GetPrimAtPath(f"/World/copy_{k:04d}/sheet").GetAttribute("points").GetTimeSamples() for k in range(8)
-    }
-    assert samples == {k: [float(t) for t in range(ends[k] + 1)] for k in range(8)}
+    for k in range(8):
+        prim = stage.GetPrimAtPath(f"/World/copy_{k:04d}/sheet")
+        if ends[k] is None:  # a shard without a frame has no layer in the stage
+            assert not prim.IsValid() or not prim.GetAttribute("points").GetTimeSamples(), k
+        else:
+            assert prim.GetAttribute("points").GetTimeSamples() == [float(t) for t in range(ends[k] + 1)], k
 
 
 def test_a_failed_rerun_leaves_the_earlier_output_as_it_was(tmp_path):
