@@ -19,6 +19,17 @@ WALK_STEPS = 8
 
 
 @wp.struct
+class ContactClock:
+    """When a substep's contact terms are evaluated, as the colliders need it: the substep's end ``alpha`` as a fraction
+    of the frame (moving colliders are interpolated to it), the frame's length ``frame_dt`` [s] and the substep's
+    ``dt`` [s] (the slip over the substep, the barrier's scales)."""
+
+    alpha: float
+    frame_dt: float
+    dt: float
+
+
+@wp.struct
 class MeshInfo:
     """One mesh collider as every batch copy shares it."""
 

@@ -8,6 +8,7 @@ when the vertex moves (a difference computed without cancellation, which a line 
 import warp as wp
 
 from .collide import Colliders, collider_count, query_collider
+from .collider_types import ContactClock
 from .params import Params
 from .self_collide import ContactLists, Topology, VertexPairs, max4, pair_geometry, pair_geometry_of, pair_members
 from .springs import MIN_SPRING_LENGTH
@@ -149,8 +150,8 @@ def contact_scales(r: float, mass: float, dt: float):
 
 
 @wp.func
-def collider_blocks(colliders: Colliders, i: int, xi: wp.vec3, dxi: wp.vec3, r: float, mass: float, world: int,
-                    alpha: float, frame_dt: float, dt: float, load: wp.vec3):  # fmt: skip
+def collider_blocks(colliders: Colliders, clock: ContactClock, i: int, xi: wp.vec3, dxi: wp.vec3, r: float, mass: float,
+                    world: int, load: wp.vec3):  # fmt: skip
     """The contact terms of every collider of ``world`` (spheres, planes, meshes: ``query_collider``) whose contact
     band (or friction's reach, a band above it) particle ``i`` of ``mass`` at ``xi`` (moved ``dxi`` this substep, its
     other terms' gradient ``load``) is in, and whether it is in any. The slip is relative to the collider's surface
@@ -158,11 +159,11 @@ def collider_blocks(colliders: Colliders, i: int, xi: wp.vec3, dxi: wp.vec3, r: 
     g = wp.vec3(0.0)
     h = wp.mat33(0.0)
     touching = int(0)  # noqa: UP018 - a Warp variable the loop changes, not a constant
-    eps, dh, kappa = contact_scales(r, mass, dt)
+    eps, dh, kappa = contact_scales(r, mass, clock.dt)
     for k in range(collider_count(colliders, world)):
-        d, n, v, mu, _e = query_collider(colliders, world, k, i, xi, r, alpha, frame_dt)
+        d, n, v, mu, _e = query_collider(colliders, world, k, i, xi, r, clock.alpha, clock.frame_dt)
         if d < 2.0 * dh:
-            gc, hc = contact_block(d, n, kappa, dh, mu, dxi - v * dt, eps, load)
+            gc, hc = contact_block(d, n, kappa, dh, mu, dxi - v * clock.dt, eps, load)
             g += gc
             h += hc
             touching = 1
@@ -215,16 +216,16 @@ def moved_distance(colliders: Colliders, world: int, k: int, i: int, xi: wp.vec3
 
 
 @wp.func
-def collider_change(colliders: Colliders, i: int, xi: wp.vec3, dxi: wp.vec3, step: wp.vec3, r: float, mass: float,
-                    world: int, alpha: float, frame_dt: float, dt: float, load: wp.vec3):  # fmt: skip
+def collider_change(colliders: Colliders, clock: ContactClock, i: int, xi: wp.vec3, dxi: wp.vec3, step: wp.vec3,
+                    r: float, mass: float, world: int, load: wp.vec3):  # fmt: skip
     """The change of every contact term of ``world`` when particle ``i`` at ``xi`` (moved ``dxi`` this substep) moves
     by ``step`` (the terms of :func:`collider_blocks`)."""
     change = float(0.0)  # noqa: UP018 - a Warp variable the loop changes, not a constant
-    eps, dh, kappa = contact_scales(r, mass, dt)
+    eps, dh, kappa = contact_scales(r, mass, clock.dt)
     for k in range(collider_count(colliders, world)):
-        d0, n, v, mu, _e = query_collider(colliders, world, k, i, xi, r, alpha, frame_dt)
-        d1 = moved_distance(colliders, world, k, i, xi, step, d0, r, alpha)
-        change += contact_change(d0, d1, n, kappa, dh, mu, dxi - v * dt, step, eps, load)
+        d0, n, v, mu, _e = query_collider(colliders, world, k, i, xi, r, clock.alpha, clock.frame_dt)
+        d1 = moved_distance(colliders, world, k, i, xi, step, d0, r, clock.alpha)
+        change += contact_change(d0, d1, n, kappa, dh, mu, dxi - v * clock.dt, step, eps, load)
     return change
 
 

@@ -8,6 +8,7 @@ fine system take it: ``vertex_system`` (its gradient and positive definite Hessi
 import warp as wp
 
 from .collide import collider_count
+from .collider_types import ContactClock
 from .contact_energy import collider_blocks, collider_change, self_contact_blocks, self_contact_change
 from .energy import LIMIT_STIFFNESS, edge_penalty, limit_blocks, limit_change, spring_block, spring_change
 from .implicit_types import ControlIn, Substep, Sweeps
@@ -36,8 +37,9 @@ def local_change(
         change += spring_change(xi - s.x[j], step, m.adjacency.rest[k], wp.length(xni - s.x_n[j]),
                                 c.params.material_ke[mat], c.params.material_kd[mat] * inv_h)  # fmt: skip
     if collider_count(c.colliders, world) > 0:
-        change += collider_change(c.colliders, i, xi, xi - xni, step, c.params.radius[i], m_h2 * s.dt * s.dt, world,
-                                  s.alpha, s.frame_dt, s.dt, load)  # fmt: skip
+        clock = ContactClock(s.alpha, s.frame_dt, s.dt)
+        change += collider_change(c.colliders, clock, i, xi, xi - xni, step, c.params.radius[i], m_h2 * s.dt * s.dt,
+                                  world, load)  # fmt: skip
     if m.air.enabled != 0:
         ca = m.air.c[i]
         change += wp.dot(ca * (xi - xni) * inv_h - m.air.b[i], step) + 0.5 * inv_h * wp.dot(step, ca * step)
@@ -112,8 +114,9 @@ def vertex_system(m: Sweeps, c: ControlIn, s: Substep, world: int, local: int, m
     load = g + g_q
     touching = int(0)  # noqa: UP018 - a Warp variable the loop changes, not a constant
     if collider_count(c.colliders, world) > 0:
-        gc, hc, touching = collider_blocks(c.colliders, i, xi, dxi, c.params.radius[i], m_h2 * s.dt * s.dt, world,
-                                           s.alpha, s.frame_dt, s.dt, load)  # fmt: skip
+        clock = ContactClock(s.alpha, s.frame_dt, s.dt)
+        gc, hc, touching = collider_blocks(c.colliders, clock, i, xi, dxi, c.params.radius[i], m_h2 * s.dt * s.dt,
+                                           world, load)  # fmt: skip
         g += gc
         hess += hc
     g += g_q

@@ -9,6 +9,7 @@ Stages (``stages.py``): each over a world's vertices, ``accept_world`` once a wo
 
 import warp as wp
 from cloth_warp.kernels.collide import collider_count, project_out_particle
+from cloth_warp.kernels.collider_types import ContactClock
 from cloth_warp.kernels.energy import (
     LIMIT_STIFFNESS,
     collider_change,
@@ -151,6 +152,7 @@ def own_change(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int, lo
                 he += (h.e[node_index(h, 0, world, m.bending.neighbor[k])] - e) * (qij * (kb + kb_h))
         g_i = m_h2 * (xi - s.y[i]) + g_b
         quad = m_h2 * wp.dot(e, e) + wp.dot(e, he)
+        clock = ContactClock(s.alpha, s.frame_dt, dt)
         for k in range(k0, k1):
             t = step_fraction(k)
             change = t * wp.dot(g_i, e) + 0.5 * t * t * quad
@@ -160,8 +162,8 @@ def own_change(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int, lo
                     e, ce
                 )
             if collider_count(c.colliders, world) > 0:
-                change += collider_change(c.colliders, i, xi, xi - xni, e * t, c.params.radius[i], 1.0 / w, world,
-                                          s.alpha, s.frame_dt, dt, h.load[i])  # fmt: skip
+                change += collider_change(c.colliders, clock, i, xi, xi - xni, e * t, c.params.radius[i], 1.0 / w,
+                                          world, h.load[i])  # fmt: skip
             if m.limits.tethers_per_world > 0:
                 tb = world * m.limits.tethers_per_world
                 for q in range(m.limits.tether_offsets[local], m.limits.tether_offsets[local + 1]):
