@@ -13,7 +13,7 @@ import numpy as np
 
 
 def backward_euler_step(
-    x_n, dq_n, inv_mass, gravity, pairs, rest, ke, kd, h, tol=1e-12, max_iter=50, damping="length", decay=1.0
+    x_n, dq_n, inv_mass, gravity, pairs, rest, ke, kd, h, *, tol=1e-12, max_iter=50, damping="length", decay=1.0
 ):
     """Positions after one backward Euler step of length ``h`` (float64 arrays; returns (n, 3)); ``decay`` scales
     ``dq_n`` (air drag's ``exp(-drag h)``)."""
