@@ -369,6 +369,37 @@ def test_run_sharded_at_a_scripts_top_level_names_the_guard(tmp_path, out):
     assert os.listdir(tmp_path) == ["sweep.py"]
 
 
+def test_a_worker_stopped_while_it_starts_prints_no_traceback(tmp_path):
+    """The parent stops the workers still running once a shard has failed; one of them still importing the script
+    then took the SIGINT as a KeyboardInterrupt and printed its traceback among the run's message (seen in a CI run
+    of the test above, on a loaded machine). Here the first worker to import the script is held 3 s: the other ends
+    the run at once (the missing main guard), and the held one is stopped in the middle of its start."""
+    import signal
+    import subprocess
+    import sys
+
+    script = tmp_path / "sweep.py"
+    script.write_text(
+        "import multiprocessing, os, time\n"
+        "if getattr(multiprocessing.current_process(), '_inheriting', False):\n"
+        "    try:\n"
+        "        os.close(os.open('first', os.O_CREAT | os.O_EXCL))\n"
+        "        time.sleep(3.0)  # the first worker here: still starting when the second has ended the run\n"
+        "    except FileExistsError:\n"
+        "        pass\n"
+        "import cloth_warp as cw\n"
+        "scene = cw.Scene(cloths=[cw.Cloth(name='c', resolution=(4, 4))], batch=cw.Batch(count=2))\n"
+        "cw.run_sharded(scene, 'run.usda', shards=2, devices='cpu,cpu', frames=2)\n"
+    )
+    # SIGINT as a terminal's command has it (pytest's may start with it ignored: see test_reliability).
+    result = subprocess.run([sys.executable, str(script)], cwd=tmp_path, capture_output=True, text=True, timeout=300,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # fmt: skip
+    assert result.returncode == 1
+    assert "KeyboardInterrupt" not in result.stderr and result.stderr.count("Traceback") == 1, result.stderr
+    assert result.stderr.strip().splitlines()[-1].startswith("cloth_warp.scaleout.worker.ShardError: run_sharded()")
+    assert sorted(os.listdir(tmp_path)) == ["first", "sweep.py"]
+
+
 def test_a_shard_out_of_retries_keeps_its_frames_stitched(single, tmp_path, monkeypatch):
     """Shard 1 fails at frame 6 at every attempt (its fault marker cannot be made): after its retries its clip
     layers of the frames before its checkpoint (frame 4) are stitched into its partial layer, none left loose."""

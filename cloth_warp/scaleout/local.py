@@ -10,8 +10,12 @@ exit for ever.
 Stopping: an interruption of the parent (Ctrl-C, SIGTERM) or a shard's final error stops the running workers with
 SIGINT (a terminal's Ctrl-C reaches them itself), which each takes once: it ends its current frame, keeps its frames
 so far as its partial layer (or its chunks of the store) and exits; shards not started yet never start. The parent
-waits for them (``STOP_WAIT`` at most) and terminates only those still running then: a worker terminated in the
-middle of its run leaves its output unfinished and its semaphores to the resource tracker ("leaked semaphore
+sends it again each second until the worker has ended, since a worker starts with both signals ignored (set so
+while the parent starts it: the signal mask held then reached the second worker of a run but not the first, and a
+SIGINT in the middle of a worker's imports printed a KeyboardInterrupt traceback) and takes them from when its shard
+runs. The
+parent waits for them (``STOP_WAIT`` at most) and terminates only those still running then: a worker terminated in
+the middle of its run leaves its output unfinished and its semaphores to the resource tracker ("leaked semaphore
 objects").
 """
 
@@ -19,10 +23,12 @@ from __future__ import annotations
 
 import collections
 import dataclasses
+import math
 import multiprocessing
 import os
 import signal
 import sys
+import threading
 import time
 from multiprocessing import connection
 
@@ -50,23 +56,35 @@ def _interrupted(signum, frame):
     raise ShardInterrupted(signum)
 
 
+def _ignore_stop_signals():
+    for signum in _STOP_SIGNALS:
+        signal.signal(signum, signal.SIG_IGN)
+
+
 def _child(job, pipe, verbose: bool):
+    # Started with SIGINT and SIGTERM ignored (LocalRunner._start): a stop during the start (imports, a second or
+    # two) is no KeyboardInterrupt traceback; the parent sends it again each second until the shard has ended.
     signal.signal(signal.SIGINT, _interrupted)
     signal.signal(signal.SIGTERM, _interrupted)
     wp.config.log_level = wp.LOG_INFO if verbose else wp.LOG_ERROR
     index = job.shard.index
     try:
-        # Blocked by the parent while it started this process: a Ctrl-C during the start (imports, a second or two)
-        # waited until now, and is the shard's stop instead of a KeyboardInterrupt traceback.
-        signal.pthread_sigmask(signal.SIG_UNBLOCK, _STOP_SIGNALS)
-        result = run_shard(job, report=lambda i, frame: pipe.send(("progress", i, frame)))
-        pipe.send(("done", index, result))
+        try:
+            # The mask may come from the parent too (it holds both signals while it starts a worker), depending on
+            # how the process was made: a stop held there is taken now.
+            signal.pthread_sigmask(signal.SIG_UNBLOCK, _STOP_SIGNALS)
+            result = run_shard(job, report=lambda i, frame: pipe.send(("progress", i, frame)))
+        finally:
+            _ignore_stop_signals()  # from here on the outcome is known: a later stop changes nothing
+        outcome = ("done", index, result)
     except ClothWarpError as err:
-        pipe.send(("fatal", index, f"{type(err).__name__}\n{err}"))
+        outcome = ("fatal", index, f"{type(err).__name__}\n{err}")
     except KeyboardInterrupt:
-        pipe.send(("stopped", index, None))
+        outcome = ("stopped", index, None)
     except BaseException as err:  # noqa: BLE001 - reported to the parent, which retries
-        pipe.send(("retry", index, str(err)))
+        outcome = ("retry", index, str(err))
+    try:
+        pipe.send(outcome)
     finally:
         pipe.close()
 
@@ -80,7 +98,9 @@ class _Worker:
     outcome: tuple | None = None
     """(kind, payload) of its last message but progress: ``done``, ``fatal``, ``stopped`` or ``retry``."""
     stopped: bool = False
-    """Sent SIGINT by the parent (once)."""
+    """Asked by the parent to stop (SIGINT, again each second until it has ended)."""
+    asked: float = -math.inf
+    """When the parent last sent it SIGINT (``time.monotonic()``)."""
 
 
 class LocalRunner:
@@ -120,6 +140,7 @@ class LocalRunner:
                 deadline = time.monotonic() + STOP_WAIT
                 while running and time.monotonic() < deadline:
                     self._wait(running, results, pending)
+                    self._stop(running)
                 raise
         finally:
             for worker in running.values():  # still running after STOP_WAIT, or a second interruption
@@ -140,10 +161,13 @@ class LocalRunner:
                 self.failure = self._ended(worker, results, self.failure, pending)
 
     def _stop(self, running: dict):
-        """Asks every running worker, once, to stop after its frame and keep its frames so far."""
+        """Asks every running worker to stop after its frame and keep its frames so far: SIGINT, sent again each
+        second until the worker has ended (it takes the first that reaches its shard and ignores the rest)."""
+        now = time.monotonic()
         for worker in running.values():
-            if not worker.stopped and worker.process.pid is not None:
+            if worker.process.pid is not None and now - worker.asked >= 1.0:
                 worker.stopped = True
+                worker.asked = now
                 try:
                     os.kill(worker.process.pid, signal.SIGINT)
                 except ProcessLookupError:
@@ -153,10 +177,18 @@ class LocalRunner:
         self.attempts[job.shard.index] += 1
         reader, writer = self.ctx.Pipe(duplex=False)
         process = self.ctx.Process(target=_child, args=(job, writer, self.verbose), daemon=True)
-        blocked = signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)  # inherited: see _child
+        # The worker inherits the signals' dispositions (its mask not always): ignored, so that a stop during its
+        # start is no traceback (see _child). The parent holds them meanwhile (a blocked signal stays pending even
+        # while ignored), and takes one that came once its own handlers are back.
+        blocked = signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
+        handlers = {}
         try:
+            if threading.current_thread() is threading.main_thread():
+                handlers = {signum: signal.signal(signum, signal.SIG_IGN) for signum in _STOP_SIGNALS}
             process.start()
         finally:
+            for signum, handler in handlers.items():
+                signal.signal(signum, handler)
             signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
         writer.close()  # the worker's copy is the only one left: its exit ends the pipe
         return _Worker(process, job, reader)
