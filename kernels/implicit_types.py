@@ -7,13 +7,14 @@ energy (``kernels/vertex_energy.py``), the solver's stages and the multigrid's a
 import warp as wp
 
 from .collide import Colliders
+from .collider_types import ContactClock
 from .energy import Air, Limits, SelfContacts
 from .forces import Forces
 from .handles import Handles
 from .params import Params
 from .springs import Adjacency, Bending
 
-# Structs and constants only.
+# Structs, constants and their accessors only.
 wp.set_module_options({"enable_backward": False, "max_unroll": 1})
 
 
@@ -110,3 +111,9 @@ class Substep:
     alpha: float
     frame_dt: float
     sizes: Sizes
+
+
+@wp.func(inline=True)
+def contact_clock(s: Substep):
+    """The substep's time as the collider terms take it (``kernels/collider_types.py``)."""
+    return ContactClock(s.alpha, s.frame_dt, s.dt)

@@ -8,10 +8,9 @@ fine system take it: ``vertex_system`` (its gradient and positive definite Hessi
 import warp as wp
 
 from .collide import collider_count
-from .collider_types import ContactClock
 from .contact_energy import collider_blocks, collider_change, self_contact_blocks, self_contact_change
 from .energy import LIMIT_STIFFNESS, edge_penalty, limit_blocks, limit_change, spring_block, spring_change
-from .implicit_types import ControlIn, Substep, Sweeps
+from .implicit_types import ControlIn, Substep, Sweeps, contact_clock
 
 # Functions only (compiled into the modules that call them, with their options).
 wp.set_module_options({"enable_backward": False, "max_unroll": 1})
@@ -37,7 +36,7 @@ def local_change(
         change += spring_change(xi - s.x[j], step, m.adjacency.rest[k], wp.length(xni - s.x_n[j]),
                                 c.params.material_ke[mat], c.params.material_kd[mat] * inv_h)  # fmt: skip
     if collider_count(c.colliders, world) > 0:
-        clock = ContactClock(s.alpha, s.frame_dt, s.dt)
+        clock = contact_clock(s)
         change += collider_change(c.colliders, clock, i, xi, xi - xni, step, c.params.radius[i], m_h2 * s.dt * s.dt,
                                   world, load)  # fmt: skip
     if m.air.enabled != 0:
@@ -114,7 +113,7 @@ def vertex_system(m: Sweeps, c: ControlIn, s: Substep, world: int, local: int, m
     load = g + g_q
     touching = int(0)  # noqa: UP018 - a Warp variable the loop changes, not a constant
     if collider_count(c.colliders, world) > 0:
-        clock = ContactClock(s.alpha, s.frame_dt, s.dt)
+        clock = contact_clock(s)
         gc, hc, touching = collider_blocks(c.colliders, clock, i, xi, dxi, c.params.radius[i], m_h2 * s.dt * s.dt,
                                            world, load)  # fmt: skip
         g += gc

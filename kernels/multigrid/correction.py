@@ -9,7 +9,6 @@ Stages (``stages.py``): each over a world's vertices, ``accept_world`` once a wo
 
 import warp as wp
 from cloth_warp.kernels.collide import collider_count, project_out_particle
-from cloth_warp.kernels.collider_types import ContactClock
 from cloth_warp.kernels.energy import (
     LIMIT_STIFFNESS,
     collider_change,
@@ -21,7 +20,7 @@ from cloth_warp.kernels.energy import (
     slide_on_contacts,
     spring_change,
 )
-from cloth_warp.kernels.implicit_types import ControlIn, Substep, Sweeps
+from cloth_warp.kernels.implicit_types import ControlIn, Substep, Sweeps, contact_clock
 from cloth_warp.kernels.self_collide import pair_members, planar_bounded
 
 from .hierarchy import (
@@ -152,7 +151,7 @@ def own_change(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int, lo
                 he += (h.e[node_index(h, 0, world, m.bending.neighbor[k])] - e) * (qij * (kb + kb_h))
         g_i = m_h2 * (xi - s.y[i]) + g_b
         quad = m_h2 * wp.dot(e, e) + wp.dot(e, he)
-        clock = ContactClock(s.alpha, s.frame_dt, dt)
+        clock = contact_clock(s)
         for k in range(k0, k1):
             t = step_fraction(k)
             change = t * wp.dot(g_i, e) + 0.5 * t * t * quad
@@ -245,13 +244,25 @@ def owned_pairs_change(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world:
 
 
 @wp.func(inline=True)
+def correction_slope(h: Hierarchy, world: int):
+    """``grad . e`` of the world's correction [J], from its fixed-point sum."""
+    return float(h.change[world, STEPS]) / ENERGY_UNIT
+
+
+@wp.func(inline=True)
+def decreases_enough(h: Hierarchy, world: int, k: int, slope: float):
+    """Whether fraction ``k`` of ``STEPS`` lowers the world's energy enough (Armijo, against ``slope``)."""
+    return float(h.change[world, k]) / ENERGY_UNIT <= CORRECTION_ARMIJO * step_fraction(k) * slope
+
+
+@wp.func(inline=True)
 def accept_first(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int, item: int):
     """Whether the whole correction lowers the world's energy enough (Armijo) into ``h.accepted`` (1, else 0): where
     it does, the smaller fractions are not evaluated (``change_rest_vertex``); they would not be taken."""
     t_ok = float(0.0)  # noqa: UP018 - a Warp variable the branch changes, not a constant
     if m.solve.active[world] != 0:
-        slope = float(h.change[world, STEPS]) / ENERGY_UNIT
-        if slope < 0.0 and float(h.change[world, 0]) / ENERGY_UNIT <= CORRECTION_ARMIJO * step_fraction(0) * slope:
+        slope = correction_slope(h, world)
+        if slope < 0.0 and decreases_enough(h, world, 0, slope):
             t_ok = step_fraction(0)
     h.accepted[world] = t_ok
     return 0
@@ -265,12 +276,11 @@ def accept_world(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int, 
     the linearisation fails (contacts, folds), and the sweeps would undo it and the two cycle."""
     t_ok = h.accepted[world]
     if m.solve.active[world] != 0 and t_ok == 0.0:
-        slope = float(h.change[world, STEPS]) / ENERGY_UNIT
+        slope = correction_slope(h, world)
         if slope < 0.0:
             for k in range(STEPS - 1):
-                t = step_fraction(STEPS - 1 - k)
-                if float(h.change[world, STEPS - 1 - k]) / ENERGY_UNIT <= CORRECTION_ARMIJO * t * slope:
-                    t_ok = t
+                if decreases_enough(h, world, STEPS - 1 - k, slope):
+                    t_ok = step_fraction(STEPS - 1 - k)
     h.accepted[world] = t_ok
     for k in range(STEPS + 1):
         h.change[world, k] = wp.int64(0)
