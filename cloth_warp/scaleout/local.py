@@ -49,16 +49,15 @@ class ShardInterrupted(KeyboardInterrupt):
     """SIGINT or SIGTERM in a worker: the shard stops after its frame and keeps its frames so far."""
 
 
-def _interrupted(signum, frame):
-    # Once: a terminal's Ctrl-C and the parent's SIGINT both arrive, and the second must not cut the keeping short.
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
-    raise ShardInterrupted(signum)
-
-
 def _ignore_stop_signals():
     for signum in _STOP_SIGNALS:
         signal.signal(signum, signal.SIG_IGN)
+
+
+def _interrupted(signum, frame):
+    # Once: a terminal's Ctrl-C and the parent's SIGINT both arrive, and the second must not cut the keeping short.
+    _ignore_stop_signals()
+    raise ShardInterrupted(signum)
 
 
 def _child(job, pipe, verbose: bool):
