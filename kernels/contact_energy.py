@@ -13,6 +13,9 @@ from .params import Params
 from .self_collide import ContactLists, Topology, VertexPairs, max4, pair_geometry, pair_geometry_of, pair_members
 from .springs import MIN_SPRING_LENGTH
 
+mat43 = wp.types.matrix(shape=(4, 3), dtype=wp.float32)
+"""A move of each of a self-contact pair's four members, a row each."""
+
 wp.set_module_options({"enable_backward": False})
 
 CONTACT_BAND = wp.constant(0.02)
@@ -300,10 +303,14 @@ def self_contact_blocks(sc: SelfContacts, params: Params, x: wp.array[wp.vec3], 
 
 @wp.func
 def pair_change(sc: SelfContacts, params: Params, x: wp.array[wp.vec3], x_n: wp.array[wp.vec3], dt: float,
-                idx: wp.vec4i, is_vt: int, m0: wp.vec3, m1: wp.vec3, m2: wp.vec3, m3: wp.vec3):  # fmt: skip
+                idx: wp.vec4i, is_vt: int, move: mat43):  # fmt: skip
     """The change of a self-contact pair's penalty and friction (normal force and normal lagged) when its members
-    move by ``m0 .. m3``."""
+    move by the rows of ``move`` (member ``k`` by row ``k``)."""
     r = params.radius
+    m0 = move[0]
+    m1 = move[1]
+    m2 = move[2]
+    m3 = move[3]
     p0 = x[idx[0]]
     p1 = x[idx[1]]
     p2 = x[idx[2]]
@@ -348,5 +355,5 @@ def self_contact_change(sc: SelfContacts, params: Params, x: wp.array[wp.vec3], 
                 m2 = step
             else:
                 m3 = step
-            change += pair_change(sc, params, x, x_n, dt, idx, is_vt, m0, m1, m2, m3)
+            change += pair_change(sc, params, x, x_n, dt, idx, is_vt, wp.matrix_from_rows(m0, m1, m2, m3))
     return change

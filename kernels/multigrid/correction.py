@@ -238,7 +238,8 @@ def owned_pairs_change(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world:
             e3 = h.e[node_index(h, 0, world, idx[3] - base)]
             for q in range(k0, k1):
                 t = step_fraction(q)
-                change = pair_change(m.sc, c.params, s.x, s.x_n, s.dt, idx, is_vt, e0 * t, e1 * t, e2 * t, e3 * t)
+                move = wp.matrix_from_rows(e0 * t, e1 * t, e2 * t, e3 * t)
+                change = pair_change(m.sc, c.params, s.x, s.x_n, s.dt, idx, is_vt, move)
                 add_change(h, world, q, change)
     return 0
 
