@@ -2,7 +2,8 @@
 
     python -m benchmarks.cusick [--device cpu] [--cells 40] [--presets cotton,...] [--integrators verlet,implicit]
                                 [--drag 2] [--settle-speed 0.002] [--max-seconds 30] [--pixel 0.0005]
-                                [--out DIR [--name NAME]] [--usd DIR] [--cross]
+                                [--out DIR [--name NAME]] [--usd DIR] [--cross] [--imperfection MM --seeds 0,1,2]
+                                [--damping S]
                                 [--implicit-substeps N] [--iterations N] [--tolerance T]   # diagnosis only
 
 A circular specimen of 30 cm diameter is clamped between two discs of 18 cm diameter and drapes under its own
@@ -42,6 +43,11 @@ measurement of fabric drape", J. Text. Inst. 59). Here, with the package's publi
   cloth moves most and the implicit solve takes most sweeps); the settling test's own numpy work is not in it.
 - ``--cross``: each integrator restarted, at rest, from the other's settled shape (``Simulator.restore`` of a
   ``cw.Snapshot``) and settled again: whether the other's drape is an equilibrium of this one too.
+- ``--imperfection MM --seeds 0,1,...``: one specimen a seed, each laid on the clamp not quite flat: it starts at
+  rest with the out-of-plane offsets of ``flatness_imperfection`` (zero on the clamp, growing as the square of the
+  distance from the clamp's edge to ``MM`` RMS around the specimen's edge, angular modes 3-15 with random weights
+  and phases), its rest shape flat. The same seed gives both integrators the same specimen; with more than one seed
+  the table adds each integrator's mean DC over the specimens.
 
 Published bands (``BANDS``): the drape coefficients of the fabric families, with where each comes from; a preset
 without a source says so (``band: null``; so far every one: see ``BANDS``). The issue's own bands, quoted there
@@ -72,6 +78,7 @@ from benchmarks.cusick_specimen import (
     count_nodes,
     drape_coefficient,
     edges_of,
+    flatness_imperfection,
     shadow_area,
     specimen_mesh,
     strains,
@@ -108,8 +115,21 @@ ISSUE_BANDS = {"cotton": (60.0, 76.0), "cotton_suiting": (60.0, 76.0), "wool": (
 # One test.
 
 
-def specimen(preset: str, integrator: str, *, device="cpu", cells=40, drag=2.0, implicit=None):
-    """The test's simulator, flat and at rest: ``(sim, start positions, faces, rings, pinned, options)``."""
+def specimen(
+    preset: str,
+    integrator: str,
+    *,
+    device="cpu",
+    cells=40,
+    drag=2.0,
+    implicit=None,
+    imperfection=0.0,
+    seed=0,
+    damping=0.0,
+):
+    """The test's simulator, at rest: ``(sim, flat positions, faces, rings, pinned, options)``; flat, or with
+    ``imperfection`` [m] > 0 started from the flat shape plus :func:`flatness_imperfection` of ``seed`` (its rest
+    shape flat either way). ``damping`` [s]: the material's Rayleigh damping time (the presets': 0)."""
     import cloth_warp as cw
 
     rest, faces, rings = specimen_mesh(cells)
@@ -119,14 +139,36 @@ def specimen(preset: str, integrator: str, *, device="cpu", cells=40, drag=2.0, 
         name="specimen",
         vertices=start,
         faces=faces,
-        material=preset,
+        material=cw.Material(preset=preset, damping=damping) if damping else preset,
         pin=[[int(k)] for k in pinned],
         thickness=THICKNESS,
     )
     options = dict(implicit or {}) if integrator == "implicit" else {}
     options.setdefault("substeps", "auto")
     scene = cw.Scene(simulation=cw.Simulation(fps=FPS, integrator=integrator, drag=drag, **options), cloths=[cloth])
-    return cw.Simulator.from_scene(scene, device=device), start, faces, rings, pinned, options
+    sim = cw.Simulator.from_scene(scene, device=device)
+    if imperfection > 0.0:
+        q0 = start.astype(np.float32)
+        q0[:, 1] += flatness_imperfection(start, imperfection, seed).astype(np.float32)
+        restart(sim, q0)
+    return sim, start, faces, rings, pinned, options
+
+
+def restart(sim, q0) -> None:
+    """``sim`` at rest at positions ``q0`` (frame 0), through ``Simulator.restore`` of a ``cw.Snapshot``."""
+    import cloth_warp as cw
+
+    q0 = np.asarray(q0, np.float32)
+    sim.restore(
+        cw.Snapshot(
+            particle_q=q0,
+            particle_dq=np.zeros_like(q0),
+            frame=0,
+            time=0.0,
+            substeps=sim.substeps,
+            control=sim.control.snapshot(),
+        )
+    )
 
 
 def settle(sim, faces, pinned, *, settle_speed=2e-3, max_seconds=30.0) -> dict:
@@ -245,19 +287,36 @@ def drape(
     pixel: float = 0.0005,
     usd_dir: str | None = None,
     implicit: dict | None = None,
+    imperfection: float = 0.0,
+    seed: int = 0,
+    damping: float = 0.0,
 ) -> dict:
     """Drapes ``preset`` with ``integrator`` until settled; the record. ``implicit``: options of the implicit
-    integrator other than its defaults (``substeps``, ``iterations``, ``tolerance``), for diagnosis."""
+    integrator other than its defaults (``substeps``, ``iterations``, ``tolerance``), for diagnosis;
+    ``imperfection`` [m] and ``seed``: the specimen's flatness imperfection; ``damping`` [s]: the material's
+    Rayleigh damping time (:func:`specimen`)."""
     import cloth_warp as cw
 
     t0 = time.perf_counter()
     sim, start, faces, rings, pinned, options = specimen(
-        preset, integrator, device=device, cells=cells, drag=drag, implicit=implicit
+        preset,
+        integrator,
+        device=device,
+        cells=cells,
+        drag=drag,
+        implicit=implicit,
+        imperfection=imperfection,
+        seed=seed,
+        damping=damping,
     )
     build_s = time.perf_counter() - t0
     run = settle(sim, faces, pinned, settle_speed=settle_speed, max_seconds=max_seconds)
     q = sim.positions(copy=True)
     variant = "".join(f"-{k}{v}" for k, v in sorted(options.items()) if k != "substeps" or v != "auto")
+    if damping:
+        variant += f"-damping{damping:g}"
+    if imperfection > 0.0:
+        variant += f"-imperfection{imperfection * 1e3:g}mm-seed{seed}"
     record = {
         "case": f"cusick-{preset}-{integrator}{variant}",
         "preset": preset,
@@ -268,6 +327,9 @@ def drape(
         "triangles": len(faces),
         "pinned": len(pinned),
         "drag_per_s": drag,
+        "imperfection_m": imperfection,
+        "damping_s": damping,
+        "seed": seed,
         "options": options,
         "substeps": sim.substeps,
         "stability": sim.stability_summary(),
@@ -310,26 +372,16 @@ def cross(
     max_seconds: float = 30.0,
     pixel: float = 0.0005,
     implicit: dict | None = None,
+    damping: float = 0.0,
 ) -> dict:
     """Is another run's settled shape at rest an equilibrium of ``integrator`` too? Starts from ``positions``
     (the settled shape of the run ``source``) at rest, through ``Simulator.restore``, settles, and records the
     DC it ends at."""
-    import cloth_warp as cw
-
     sim, start, faces, rings, pinned, options = specimen(
-        preset, integrator, device=device, cells=cells, drag=drag, implicit=implicit
+        preset, integrator, device=device, cells=cells, drag=drag, implicit=implicit, damping=damping
     )
     q0 = np.asarray(positions, np.float32)
-    sim.restore(
-        cw.Snapshot(
-            particle_q=q0,
-            particle_dq=np.zeros_like(q0),
-            frame=0,
-            time=0.0,
-            substeps=sim.substeps,
-            control=sim.control.snapshot(),
-        )
-    )
+    restart(sim, q0)
     run = settle(sim, faces, pinned, settle_speed=settle_speed, max_seconds=max_seconds)
     return {
         "case": f"cusick-cross-{preset}-{integrator}-from-{source}",
@@ -352,16 +404,18 @@ def cross(
 
 
 def table(records: list[dict]) -> str:
-    """Per preset: both DCs, their difference against the target, the band, nodes, strain and cost."""
-    by = {(r["preset"], r["integrator"]): r for r in records if "error" not in r and "source" not in r}
+    """Per preset and specimen: both DCs, their difference against the target, the band, nodes, strain and cost;
+    with several specimens a preset, each integrator's mean DC as well."""
+    drapes = [r for r in records if "error" not in r and "source" not in r]
+    by = {(r["preset"], r.get("seed", 0), r["integrator"]): r for r in drapes}
     lines = [
-        "| preset | DC explicit % | DC implicit % | difference pp | published band % | nodes (expl / impl) "
+        "| preset | specimen | DC explicit % | DC implicit % | difference pp | published band % | nodes (expl / impl) "
         "| max stretch (expl / impl) | s per simulated s, first 2 s (expl / impl) | s per simulated s, whole run "
         "(expl / impl) | settled at s (expl / impl) |",
-        "|---|---:|---:|---:|---|---|---|---|---|---|",
+        "|---|---|---:|---:|---:|---|---|---|---|---|---|",
     ]
-    for preset in dict.fromkeys(r["preset"] for r in records):
-        e, i = by.get((preset, "verlet")), by.get((preset, "implicit"))
+    for preset, seed in dict.fromkeys((r["preset"], r.get("seed", 0)) for r in drapes):
+        e, i = by.get((preset, seed, "verlet")), by.get((preset, seed, "implicit"))
 
         def get(rec, key, fmt):
             return "-" if rec is None or rec.get(key) is None else format(rec[key], fmt)
@@ -380,14 +434,20 @@ def table(records: list[dict]) -> str:
                 return "-"
             return f"{rec['simulated_s']:.2f}" + ("" if rec["settled"] else " (cap, not settled)")
 
+        rec = e or i
+        shape = "flat" if not rec.get("imperfection_m") else f"{rec['imperfection_m'] * 1e3:g} mm, seed {seed}"
         lines.append(
-            f"| {preset} | {get(e, 'dc_percent', '.1f')} | {get(i, 'dc_percent', '.1f')} | {diff} | {band_text} "
+            f"| {preset} | {shape} | {get(e, 'dc_percent', '.1f')} | {get(i, 'dc_percent', '.1f')} | {diff} "
+            f"| {band_text} "
             f"| {get(e, 'nodes', 'd')} / {get(i, 'nodes', 'd')} "
             f"| {get(e, 'max_stretch', '.4f')} / {get(i, 'max_stretch', '.4f')} "
             f"| {get(e, 'wall_s_per_sim_s_active', '.2f')} / {get(i, 'wall_s_per_sim_s_active', '.2f')} "
             f"| {get(e, 'wall_s_per_sim_s', '.2f')} / {get(i, 'wall_s_per_sim_s', '.2f')} "
             f"| {settled_at(e)} / {settled_at(i)} |"
         )
+    means = mean_table(drapes)
+    if means:
+        lines += ["", means]
     crosses = [r for r in records if "source" in r and "error" not in r]
     if crosses:
         lines += [
@@ -401,6 +461,36 @@ def table(records: list[dict]) -> str:
                 f"| {r['dc_percent']:.1f} | {r['nodes']} | {r['simulated_s']:.2f}{'' if r['settled'] else ' (cap)'} |"
             )
     return "\n".join(lines)
+
+
+def mean_table(drapes: list[dict]) -> str:
+    """Per preset with more than one specimen: each integrator's mean DC, the standard deviation over its
+    specimens, and the difference of the means against the target (with its standard error)."""
+    lines = []
+    for preset in dict.fromkeys(r["preset"] for r in drapes):
+        dc = {
+            integrator: np.array(
+                [r["dc_percent"] for r in drapes if r["preset"] == preset and r["integrator"] == integrator]
+            )
+            for integrator in ("verlet", "implicit")
+        }
+        if min(len(v) for v in dc.values()) < 2:
+            continue
+        e, i = dc["verlet"], dc["implicit"]
+        d = abs(e.mean() - i.mean())
+        se = math.sqrt(e.var(ddof=1) / len(e) + i.var(ddof=1) / len(i))
+        lines.append(
+            f"| {preset} | {len(e)} / {len(i)} | {e.mean():.1f} +- {e.std(ddof=1):.1f} | {i.mean():.1f} +- "
+            f"{i.std(ddof=1):.1f} | {d:.1f} +- {se:.1f} ({'met' if d <= AGREEMENT_PP else 'missed'}) |"
+        )
+    if not lines:
+        return ""
+    head = [
+        "| preset | specimens (expl / impl) | mean DC explicit % +- SD | mean DC implicit % +- SD "
+        "| difference of the means pp +- standard error |",
+        "|---|---|---:|---:|---:|",
+    ]
+    return "\n".join(head + lines)
 
 
 def _working_tree() -> dict:
@@ -433,6 +523,16 @@ def main(argv=None) -> int:
     p.add_argument("--implicit-substeps", type=int, help="diagnosis: the implicit integrator's substeps (not auto)")
     p.add_argument("--iterations", type=int, help="diagnosis: the implicit integrator's sweep cap")
     p.add_argument("--tolerance", type=float, help="diagnosis: the implicit integrator's tolerance")
+    p.add_argument(
+        "--imperfection",
+        type=float,
+        default=0.0,
+        help="RMS flatness imperfection of the specimen's edge at the start [mm] (0: flat, the test as before)",
+    )
+    p.add_argument(
+        "--damping", type=float, default=0.0, help="the material's Rayleigh damping time [s] (the presets': 0)"
+    )
+    p.add_argument("--seeds", default="0", help="with --imperfection: one specimen a seed, e.g. 0,1,2")
     p.add_argument("--out", help="write DIR/cusick.jsonl (DIR/NAME.jsonl with --name)")
     p.add_argument("--name", default="cusick", help="the records' file name in --out, without .jsonl")
     p.add_argument("--usd", help="also write each settled specimen to DIR/<preset>-<integrator>.usdc")
@@ -486,19 +586,22 @@ def main(argv=None) -> int:
         return r
 
     integrators = args.integrators.split(",")
+    seeds = [int(k) for k in args.seeds.split(",")] if args.imperfection > 0.0 else [0]
+    specimen_args = {"imperfection": args.imperfection * 1e-3, "damping": args.damping}
     for preset in args.presets.split(","):
-        done = {}
-        for integrator in integrators:
-            case = {"case": f"cusick-{preset}-{integrator}", "preset": preset, "integrator": integrator}
-            r = run(case, lambda: drape(preset, integrator, usd_dir=args.usd, **common))  # noqa: B023
-            if "error" not in r:
-                done[integrator] = r["case"]
-        if args.cross and len(done) == 2:
+        for seed in seeds:
+            done = {}
             for integrator in integrators:
-                other = next(i for i in integrators if i != integrator)
-                case = {"case": f"cusick-cross-{preset}-{integrator}-from-{other}", "preset": preset}
-                q = shapes[done[other]]
-                run(case, lambda: cross(preset, integrator, q, source=other, **common))  # noqa: B023
+                case = {"case": f"cusick-{preset}-{integrator}", "preset": preset, "integrator": integrator}
+                r = run(case, lambda: drape(preset, integrator, usd_dir=args.usd, seed=seed, **specimen_args, **common))  # noqa: B023
+                if "error" not in r:
+                    done[integrator] = r["case"]
+            if args.cross and len(done) == 2:
+                for integrator in integrators:
+                    other = next(i for i in integrators if i != integrator)
+                    case = {"case": f"cusick-cross-{preset}-{integrator}-from-{other}", "preset": preset}
+                    q = shapes[done[other]]
+                    run(case, lambda: cross(preset, integrator, q, source=done[other], damping=args.damping, **common))  # noqa: B023
     print(table(records))
     return 1 if any("error" in r for r in records) else 0
 

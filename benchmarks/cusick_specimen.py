@@ -72,6 +72,28 @@ def specimen_mesh(cells: int, radius: float = SPECIMEN_DIAMETER / 2, seed: int =
     return vertices, faces, ring_index
 
 
+IMPERFECTION_MODES = (3, 15)  # the angular modes, lowest and highest, of a specimen's flatness imperfection
+
+
+def flatness_imperfection(vertices: np.ndarray, amplitude: float, seed: int) -> np.ndarray:
+    """The out-of-plane offsets [m], shape (n,), of a specimen laid on the clamp not quite flat: zero on the clamp,
+    growing as ``s^2`` over the skirt (``s`` = 0 at the clamp's edge, 1 at the specimen's) to ``amplitude`` RMS
+    around the edge, a sum of angular modes ``IMPERFECTION_MODES`` with normal random weights and uniform random
+    phases (``seed``). Added to the start positions only: the rest shape stays flat."""
+    p = np.asarray(vertices, np.float64)
+    r = np.hypot(p[:, 0], p[:, 2])
+    theta = np.arctan2(p[:, 2], p[:, 0])
+    rd, rs = DISC_DIAMETER / 2, SPECIMEN_DIAMETER / 2
+    s = np.where(r <= rd + 1e-9, 0.0, (r - rd) / (rs - rd))  # the clamp's ring as the test pins it
+    rng = np.random.default_rng(seed)
+    lo, hi = IMPERFECTION_MODES
+    weights = rng.normal(size=hi - lo + 1)
+    phases = rng.uniform(0.0, 2.0 * math.pi, size=hi - lo + 1)
+    field = sum(w * np.cos(k * theta + f) for k, w, f in zip(range(lo, hi + 1), weights, phases, strict=True))
+    field *= math.sqrt(2.0 / float(np.sum(weights**2)))  # unit RMS over the angle
+    return amplitude * s**2 * field
+
+
 def edges_of(faces: np.ndarray) -> np.ndarray:
     """The mesh's unique edges (the structural springs), (e, 2)."""
     e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)

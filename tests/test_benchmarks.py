@@ -98,3 +98,16 @@ def test_writer_diagnostic_runs():
         check=True,
     ).stdout
     assert "16^2 (256 points" in out and "ms a frame" in out, out
+
+
+def test_cusick_imperfection_is_zero_on_the_clamp_and_its_amplitude_at_the_edge():
+    from benchmarks.cusick_specimen import DISC_DIAMETER, flatness_imperfection, specimen_mesh
+
+    vertices, _faces, rings = specimen_mesh(40)
+    r = np.hypot(vertices[:, 0], vertices[:, 2])
+    dy = flatness_imperfection(vertices, 1e-3, seed=3)
+    assert np.all(dy[r <= DISC_DIAMETER / 2 + 1e-9] == 0.0)
+    edge = dy[rings[-1]]  # 120 evenly spaced vertices: modes 3-15 are orthogonal on them, so the RMS is exact
+    assert np.sqrt(np.mean(edge**2)) == pytest.approx(1e-3, rel=1e-9)
+    assert np.array_equal(dy, flatness_imperfection(vertices, 1e-3, seed=3))
+    assert not np.allclose(dy, flatness_imperfection(vertices, 1e-3, seed=4))
