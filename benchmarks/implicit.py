@@ -282,7 +282,9 @@ def run_size(device, n, args, frames):
     for _ in range(args.rounds):  # interleaved
         times["explicit"].append(_per_sim_s(explicit, frames, seconds))
         times["implicit"].append(_per_sim_s(implicit, frames, seconds))
-    e_ms, i_ms = statistics.median(times["explicit"]), statistics.median(times["implicit"])
+    # The mean, not the median: each round is the next stretch of the same motion (the fall, then the rest), which
+    # the implicit solve's adaptive sweeps price differently; the mean is the whole run's cost a simulated second.
+    e_ms, i_ms = statistics.fmean(times["explicit"]), statistics.fmean(times["implicit"])
     particles = explicit.sim.model.particle_count
     settled = _settle([explicit, implicit], args.settle_frames)
     qe, qi = explicit.positions(), implicit.positions()
@@ -378,7 +380,7 @@ def newton_records(device, n, args, frames, ours: Ours, ours_ms: float) -> list[
                 print(f"{case}: FAILED: {type(err).__name__}: {err}", flush=True)
                 records.append({"case": case, "grid": n, "error": f"{type(err).__name__}: {str(err)[:300]}"})
                 continue
-            m = statistics.median(ms)
+            m = statistics.fmean(ms)  # the whole run's, as ours (run_size)
             speedup = m / ours_ms
             diverged = not np.isfinite(q).all() or not theirs_strain < 1.0  # a spring at twice its length
             records.append(

@@ -10,7 +10,9 @@ the explicit solver (``substeps="auto"``) and the implicit one at each tolerance
 multigrid correction, the default; ``sweeps``: vertex block descent alone, ``ImplicitSolver(multigrid=False)``) run
 the same ``--frames`` after a warm-up frame (compilation timed apart), interleaved frame block by frame block over
 ``--rounds`` rounds so that the machine's load falls on every one alike. Recorded per run: the wall time per
-simulated second (median over the rounds), the cost against explicit's, the largest structural strain at the last
+simulated second over the whole run (every round's frames; a round's own figure is kept too, but the rounds are
+different parts of the motion, the fall costing the implicit solver several times the rest, so their median would
+weigh the rest over the fall), the cost against explicit's, the largest structural strain at the last
 frame and at any frame (from positions, numpy), the RMS distance of the final shape to the explicit one's, the mean
 height, and for the implicit runs the sweeps a substep, the substeps at the cap and the largest residual.
 ``--self-collision`` adds each implicit run again with ``self_collision = true`` (issue 20's GPU target: 512^2 cotton
@@ -84,7 +86,7 @@ class Run:
         self.sim.step()
         wp.synchronize_device(self.sim.device)
         self.warmup_s = time.perf_counter() - t0
-        self.times, self.frames, self.worst = [], 1, structural_strain(self.sim.positions(), n)
+        self.times, self.wall, self.frames, self.worst = [], 0.0, 1, structural_strain(self.sim.positions(), n)
 
     def step_measured(self, frames: int):
         """``frames`` frames, timed as one block, the largest strain of any of them recorded (read after each)."""
@@ -98,6 +100,7 @@ class Run:
             elapsed += time.perf_counter() - t0
             self.worst = max(self.worst, structural_strain(self.sim.positions(), self.n))
         self.times.append(elapsed / (frames / FPS))
+        self.wall += elapsed
         self.frames += frames
 
 
@@ -115,12 +118,12 @@ def measure(device, n, frames, rounds, tolerances, methods, self_collision=False
             run.step_measured(block)
     explicit = runs[0]
     reference = explicit.sim.positions(copy=True).astype(np.float64)
-    cost0 = statistics.median(explicit.times)
+    cost0 = explicit.wall / ((explicit.frames - 1) / FPS)
     records = []
     for run in runs:
         sim = run.sim
         q = sim.positions().astype(np.float64)
-        cost = statistics.median(run.times)
+        cost = run.wall / ((run.frames - 1) / FPS)  # the measured frames: all but the warm-up
         record = dict(
             case=f"cotton-{n}-{run.label}",
             device=str(sim.device),
@@ -132,6 +135,7 @@ def measure(device, n, frames, rounds, tolerances, methods, self_collision=False
             wall_s_per_simulated_s=cost,
             wall_ms_per_frame=cost * 1e3 / FPS,
             wall_s_per_simulated_s_rounds=run.times,
+            wall_s_per_simulated_s_median_round=statistics.median(run.times),
             cost_vs_explicit=cost / cost0,
             warmup_s=run.warmup_s,
             strain_last=structural_strain(q, n),
