@@ -42,7 +42,7 @@ import warp as wp
 
 from .errors import StabilityError
 from .kernels import linalg
-from .kernels.springs import apply_bending_operator, apply_spring_operator
+from .kernels.springs import ModelSprings, apply_bending_operator, apply_spring_operator
 from .model import tile_worlds
 
 # auto substeps keep 10% below the estimated limit: room for the state moving away from the one the estimate
@@ -151,6 +151,12 @@ class _Operator:
         self.start = start
         self._coef = wp.zeros(n, dtype=float, device=d) if system.bending is not None else None
         self._coef_ab = None
+        self.springs = ModelSprings()
+        self.springs.indices = system.spring_indices
+        self.springs.rest = system.spring_rest
+        self.springs.material = system.spring_material
+        self.springs.ke = system.material_ke
+        self.springs.kd = system.material_kd
 
     def apply(self, a: float, b: float, x, y):
         m = self.model
@@ -172,18 +178,7 @@ class _Operator:
         wp.launch(
             apply_spring_operator,
             dim=m.spring_count,
-            inputs=[
-                m.spring_indices,
-                m.spring_rest,
-                m.spring_material,
-                m.material_ke,
-                m.material_kd,
-                m.particle_sqrt_inv_mass,
-                m.q,
-                a,
-                b,
-                x,
-            ],
+            inputs=[self.springs, m.particle_sqrt_inv_mass, m.q, a, b, x],
             outputs=[y],
             device=m.device,
         )

@@ -221,14 +221,26 @@ class SpringList:
     """Damping [N s/m] per spring."""
 
 
+@wp.struct
+class ModelSprings:
+    """The model's springs as the stability estimate reads them: pairs, rest lengths and each one's material."""
+
+    indices: wp.array[wp.vec2i]
+    """Particle pairs, shape (spring_count,)."""
+    rest: wp.array[float]
+    """Rest lengths [m], shape (spring_count,)."""
+    material: wp.array[int]
+    """Each spring's material (row of ``ke`` and ``kd``)."""
+    ke: wp.array[float]
+    """Stiffness [N/m] per material."""
+    kd: wp.array[float]
+    """Damping [N s/m] per material."""
+
+
 @wp.kernel
 def apply_spring_operator(
     # Model:
-    spring_indices: wp.array[wp.vec2i],
-    spring_rest: wp.array[float],
-    spring_material: wp.array[int],
-    material_ke: wp.array[float],
-    material_kd: wp.array[float],
+    springs: ModelSprings,
     particle_sqrt_inv_mass: wp.array[float],
     particle_q: wp.array[wp.vec3],
     # In:
@@ -243,7 +255,7 @@ def apply_spring_operator(
     ``ke (1 - rest / length) (I - d d^T)`` (the pull of its tension across it); a compressed one's, negative,
     is left out, which can only raise the estimate."""
     tid = wp.tid()
-    ij = spring_indices[tid]
+    ij = springs.indices[tid]
     i = ij[0]
     j = ij[1]
     xij = particle_q[i] - particle_q[j]
@@ -251,14 +263,14 @@ def apply_spring_operator(
     if length < MIN_SPRING_LENGTH:
         return
     d = xij / length
-    mat = spring_material[tid]
-    ke = a * material_ke[mat]
-    geometric = ke * wp.max(0.0, 1.0 - spring_rest[tid] / length)
+    mat = springs.material[tid]
+    ke = a * springs.ke[mat]
+    geometric = ke * wp.max(0.0, 1.0 - springs.rest[tid] / length)
     si = particle_sqrt_inv_mass[i]
     sj = particle_sqrt_inv_mass[j]
     u = si * x[i] - sj * x[j]
     along = wp.dot(d, u)
-    t = (ke + b * material_kd[mat]) * along * d + geometric * (u - along * d)
+    t = (ke + b * springs.kd[mat]) * along * d + geometric * (u - along * d)
     wp.atomic_add(y, i, si * t)
     wp.atomic_sub(y, j, sj * t)
 
