@@ -63,6 +63,16 @@ class ForceTerms:
 
 
 @wp.struct
+class FrameClock:
+    """A frame as the one-launch frame takes it: its length and its substep count (the kernel divides the one by the
+    other for the substep's length, as it always has)."""
+
+    substeps: int
+    frame_dt: float
+    """The frame's length [s]."""
+
+
+@wp.struct
 class Step:
     """The substep being taken."""
 
@@ -336,14 +346,15 @@ def frame_serial_kernel(layout: str, bend_springs: bool = True, bending: bool = 
 
     @wp.kernel(grid_stride=False, module="unique", enable_backward=False)
     def simulate_frame_serial(
-        terms: ForceTerms, params: Params, colliders: Colliders, handles: Handles, substeps: int, frame_dt: float,  # in
+        terms: ForceTerms, params: Params, colliders: Colliders, handles: Handles, clock: FrameClock,  # in
         # In/out: the frame starts in (q_a, dq_a); even substeps write (q_b, dq_b), odd ones (q_a, dq_a).
         q_a: wp.array[wp.vec3], dq_a: wp.array[wp.vec3], q_b: wp.array[wp.vec3], dq_b: wp.array[wp.vec3],
         f_acc: wp.array[wp.vec3],  # accumulator, zero between substeps
     ):  # fmt: skip
+        substeps = clock.substeps
         step = Step()
-        step.frame_dt = frame_dt
-        step.dt = frame_dt / float(substeps)
+        step.frame_dt = clock.frame_dt
+        step.dt = clock.frame_dt / float(substeps)
         for k in range(substeps):
             step.alpha = float(k + 1) / float(substeps)
             # One call of the substep, its buffers swapped by parity: a second call would double the kernel, and the
@@ -434,10 +445,13 @@ def launch_frame_serial(kernel, terms: ForceTerms, control, state_a, state_b, f_
     """Records (does not run) the launch of ``kernel`` (a :func:`frame_serial_kernel`): a whole frame on the CPU
     from the state ``state_a``, using the state ``state_b`` as the other buffer. Its arguments never change
     (parameters live in arrays), so it is replayed every frame."""
+    clock = FrameClock()
+    clock.substeps = substeps
+    clock.frame_dt = frame_dt
     return wp.launch(
         kernel,
         dim=1,
-        inputs=[terms, control.params, control.colliders, control.handles, substeps, frame_dt],
+        inputs=[terms, control.params, control.colliders, control.handles, clock],
         outputs=[state_a.particle_q, state_a.particle_dq, state_b.particle_q, state_b.particle_dq, f_acc],
         device=f_acc.device,
         record_cmd=True,
