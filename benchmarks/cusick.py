@@ -47,7 +47,9 @@ measurement of fabric drape", J. Text. Inst. 59). Here, with the package's publi
   rest with the out-of-plane offsets of ``flatness_imperfection`` (zero on the clamp, growing as the square of the
   distance from the clamp's edge to ``MM`` RMS around the specimen's edge, angular modes 3-15 with random weights
   and phases), its rest shape flat. The same seed gives both integrators the same specimen; with more than one seed
-  the table adds each integrator's mean DC over the specimens.
+  the table adds each integrator's mean DC over the specimens and their difference, paired by specimen.
+- ``--damping S``: the material's Rayleigh damping time (``cw.Material(preset=..., damping=S)``; the presets have
+  none), for both integrators and the restarts.
 
 Published bands (``BANDS``): the drape coefficients of the fabric families, with where each comes from; a preset
 without a source says so (``band: null``; so far every one: see ``BANDS``). The issue's own bands, quoted there
@@ -65,6 +67,7 @@ settled specimen (two frames: the settled one first) to ``DIR/<preset>-<integrat
 from __future__ import annotations
 
 import argparse
+import functools
 import math
 import os
 import sys
@@ -373,6 +376,8 @@ def cross(
     pixel: float = 0.0005,
     implicit: dict | None = None,
     damping: float = 0.0,
+    seed: int = 0,
+    label: str = "",
 ) -> dict:
     """Is another run's settled shape at rest an equilibrium of ``integrator`` too? Starts from ``positions``
     (the settled shape of the run ``source``) at rest, through ``Simulator.restore``, settles, and records the
@@ -384,10 +389,13 @@ def cross(
     restart(sim, q0)
     run = settle(sim, faces, pinned, settle_speed=settle_speed, max_seconds=max_seconds)
     return {
-        "case": f"cusick-cross-{preset}-{integrator}-from-{source}",
+        "case": f"cusick-cross-{preset}-{integrator}-from-{source}{label}",
         "preset": preset,
         "integrator": integrator,
         "source": source,
+        "specimen": label.lstrip("-") or "flat",
+        "seed": seed,
+        "damping_s": damping,
         "device": str(sim.device),
         "cells": cells,
         "drag_per_s": drag,
@@ -457,37 +465,53 @@ def table(records: list[dict]) -> str:
         lines.append("|---|---|---:|---:|---:|---|")
         for r in crosses:
             lines.append(
-                f"| {r['preset']} {r['integrator']} | {r['source']} | {r['start_dc_percent']:.1f} "
+                f"| {r['preset']} {r['integrator']} ({r.get('specimen', 'flat')}) | {r['source']} "
+                f"| {r['start_dc_percent']:.1f} "
                 f"| {r['dc_percent']:.1f} | {r['nodes']} | {r['simulated_s']:.2f}{'' if r['settled'] else ' (cap)'} |"
             )
     return "\n".join(lines)
 
 
+def mean_difference(explicit: dict, implicit: dict) -> tuple[float, float, bool]:
+    """The difference of two integrators' mean DCs over specimens (``{seed: DC}`` each) and its standard error:
+    paired by seed where both have the same specimens (each seed is the same specimen for both), the mean of the
+    per-specimen differences and their standard deviation over ``sqrt(n)``; otherwise the two means' difference
+    with ``sqrt(s_e^2 / n_e + s_i^2 / n_i)``. ``(difference, standard error, paired)``."""
+    if explicit.keys() == implicit.keys():
+        d = np.array([implicit[k] - explicit[k] for k in explicit])
+        return float(d.mean()), float(d.std(ddof=1) / math.sqrt(len(d))), True
+    e, i = np.array(list(explicit.values())), np.array(list(implicit.values()))
+    return float(i.mean() - e.mean()), math.sqrt(e.var(ddof=1) / len(e) + i.var(ddof=1) / len(i)), False
+
+
 def mean_table(drapes: list[dict]) -> str:
     """Per preset with more than one specimen: each integrator's mean DC, the standard deviation over its
-    specimens, and the difference of the means against the target (with its standard error)."""
+    specimens, and the difference of the means (implicit minus explicit) against the target, with its standard
+    error (:func:`mean_difference`)."""
     lines = []
     for preset in dict.fromkeys(r["preset"] for r in drapes):
         dc = {
-            integrator: np.array(
-                [r["dc_percent"] for r in drapes if r["preset"] == preset and r["integrator"] == integrator]
-            )
+            integrator: {
+                r.get("seed", 0): r["dc_percent"]
+                for r in drapes
+                if r["preset"] == preset and r["integrator"] == integrator
+            }
             for integrator in ("verlet", "implicit")
         }
         if min(len(v) for v in dc.values()) < 2:
             continue
-        e, i = dc["verlet"], dc["implicit"]
-        d = abs(e.mean() - i.mean())
-        se = math.sqrt(e.var(ddof=1) / len(e) + i.var(ddof=1) / len(i))
+        e, i = np.array(list(dc["verlet"].values())), np.array(list(dc["implicit"].values()))
+        d, se, paired = mean_difference(dc["verlet"], dc["implicit"])
         lines.append(
             f"| {preset} | {len(e)} / {len(i)} | {e.mean():.1f} +- {e.std(ddof=1):.1f} | {i.mean():.1f} +- "
-            f"{i.std(ddof=1):.1f} | {d:.1f} +- {se:.1f} ({'met' if d <= AGREEMENT_PP else 'missed'}) |"
+            f"{i.std(ddof=1):.1f} | {d:+.1f} +- {se:.1f}{' (paired)' if paired else ''} "
+            f"({'met' if abs(d) <= AGREEMENT_PP else 'missed'}) |"
         )
     if not lines:
         return ""
     head = [
         "| preset | specimens (expl / impl) | mean DC explicit % +- SD | mean DC implicit % +- SD "
-        "| difference of the means pp +- standard error |",
+        "| implicit minus explicit, pp +- standard error |",
         "|---|---|---:|---:|---:|",
     ]
     return "\n".join(head + lines)
@@ -586,22 +610,26 @@ def main(argv=None) -> int:
         return r
 
     integrators = args.integrators.split(",")
+    if args.seeds != "0" and not args.imperfection > 0.0:
+        p.error(f"--seeds {args.seeds}: needs --imperfection > 0 (a flat specimen has no seed)")
     seeds = [int(k) for k in args.seeds.split(",")] if args.imperfection > 0.0 else [0]
     specimen_args = {"imperfection": args.imperfection * 1e-3, "damping": args.damping}
     for preset in args.presets.split(","):
         for seed in seeds:
             done = {}
+            label = f"-seed{seed}" if args.imperfection > 0.0 else ""
             for integrator in integrators:
-                case = {"case": f"cusick-{preset}-{integrator}", "preset": preset, "integrator": integrator}
-                r = run(case, lambda: drape(preset, integrator, usd_dir=args.usd, seed=seed, **specimen_args, **common))  # noqa: B023
+                case = {"case": f"cusick-{preset}-{integrator}{label}", "preset": preset, "integrator": integrator}
+                call = functools.partial(drape, preset, integrator, usd_dir=args.usd, seed=seed, **specimen_args)
+                r = run(case, functools.partial(call, **common))
                 if "error" not in r:
                     done[integrator] = r["case"]
             if args.cross and len(done) == 2:
                 for integrator in integrators:
                     other = next(i for i in integrators if i != integrator)
-                    case = {"case": f"cusick-cross-{preset}-{integrator}-from-{other}", "preset": preset}
-                    q = shapes[done[other]]
-                    run(case, lambda: cross(preset, integrator, q, source=done[other], damping=args.damping, **common))  # noqa: B023
+                    case = {"case": f"cusick-cross-{preset}-{integrator}-from-{other}{label}", "preset": preset}
+                    restart_args = dict(source=other, damping=args.damping, seed=seed, label=label, **common)
+                    run(case, functools.partial(cross, preset, integrator, shapes[done[other]], **restart_args))
     print(table(records))
     return 1 if any("error" in r for r in records) else 0
 

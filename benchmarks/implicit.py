@@ -298,6 +298,7 @@ def run_size(device, n, args, frames):
         "seconds_timed": seconds,
         "frames_timed": frames,
         "rounds": args.rounds,
+        "cost_statistic": "mean of the rounds: the whole run's (until 894146e the median round)",
         "explicit_method": explicit.sim.method,
         "explicit_substeps": explicit.sim.substeps,
         "implicit_substeps": implicit.sim.substeps,

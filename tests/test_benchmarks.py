@@ -111,3 +111,14 @@ def test_cusick_imperfection_is_zero_on_the_clamp_and_its_amplitude_at_the_edge(
     assert np.sqrt(np.mean(edge**2)) == pytest.approx(1e-3, rel=1e-9)
     assert np.array_equal(dy, flatness_imperfection(vertices, 1e-3, seed=3))
     assert not np.allclose(dy, flatness_imperfection(vertices, 1e-3, seed=4))
+
+
+def test_cusick_mean_difference_pairs_the_same_specimens():
+    from benchmarks.cusick import mean_difference
+
+    explicit, implicit = {0: 40.0, 1: 50.0, 2: 60.0}, {0: 45.0, 1: 53.0, 2: 67.0}
+    d, se, paired = mean_difference(explicit, implicit)  # differences 5, 3, 7: mean 5, SD 2
+    assert paired and d == pytest.approx(5.0) and se == pytest.approx(2.0 / np.sqrt(3.0))
+    d, se, paired = mean_difference(explicit, {3: 45.0, 4: 53.0, 5: 67.0})  # other specimens: two samples
+    assert not paired and d == pytest.approx(5.0)
+    assert se == pytest.approx(np.sqrt(np.var([40, 50, 60], ddof=1) / 3 + np.var([45, 53, 67], ddof=1) / 3))
