@@ -110,12 +110,8 @@ class _SpringSystem:
     """The springs, materials and masses of some worlds, as the operator's kernel reads them."""
 
     device: object
-    spring_indices: object
-    spring_rest: object
-    """Rest lengths [m], shape (springs,), float (the geometric stiffness of stretched springs needs them)."""
-    spring_material: object
-    material_ke: object
-    material_kd: object
+    springs: ModelSprings
+    """Pairs, rest lengths (the geometric stiffness of stretched springs needs them), materials and their ke, kd."""
     particle_sqrt_inv_mass: object
     inv_mass_host: np.ndarray
     q: object
@@ -131,7 +127,7 @@ class _SpringSystem:
 
     @property
     def spring_count(self) -> int:
-        return self.spring_indices.shape[0]
+        return self.springs.indices.shape[0]
 
 
 class _Operator:
@@ -151,12 +147,6 @@ class _Operator:
         self.start = start
         self._coef = wp.zeros(n, dtype=float, device=d) if system.bending is not None else None
         self._coef_ab = None
-        self.springs = ModelSprings()
-        self.springs.indices = system.spring_indices
-        self.springs.rest = system.spring_rest
-        self.springs.material = system.spring_material
-        self.springs.ke = system.material_ke
-        self.springs.kd = system.material_kd
 
     def apply(self, a: float, b: float, x, y):
         m = self.model
@@ -178,7 +168,7 @@ class _Operator:
         wp.launch(
             apply_spring_operator,
             dim=m.spring_count,
-            inputs=[self.springs, m.particle_sqrt_inv_mass, m.q, a, b, x],
+            inputs=[m.springs, m.particle_sqrt_inv_mass, m.q, a, b, x],
             outputs=[y],
             device=m.device,
         )
@@ -253,13 +243,15 @@ def _sub_system(model, control, q_host: np.ndarray, worlds: list[int]) -> _Sprin
     r, d = len(worlds), model.device
     w = control.stability_inv_mass().reshape(model.world_count, n)[worlds].ravel()
     q = np.asarray(q_host, np.float32).reshape(model.world_count, n, 3)[worlds].reshape(-1, 3)
+    springs = ModelSprings()
+    springs.indices = wp.array(tile_worlds(model.springs_local, r, n), dtype=wp.vec2i, device=d)
+    springs.rest = wp.array(np.tile(model.rest_length_local, r), dtype=float, device=d)
+    springs.material = wp.array(tile_worlds(model.materials_local, r, m), dtype=int, device=d)
+    springs.ke = wp.array(control.material_ke_host.reshape(-1, m)[worlds].ravel(), dtype=float, device=d)
+    springs.kd = wp.array(control.material_kd_host.reshape(-1, m)[worlds].ravel(), dtype=float, device=d)
     return _SpringSystem(
         device=d,
-        spring_indices=wp.array(tile_worlds(model.springs_local, r, n), dtype=wp.vec2i, device=d),
-        spring_rest=wp.array(np.tile(model.rest_length_local, r), dtype=float, device=d),
-        spring_material=wp.array(tile_worlds(model.materials_local, r, m), dtype=int, device=d),
-        material_ke=wp.array(control.material_ke_host.reshape(-1, m)[worlds].ravel(), dtype=float, device=d),
-        material_kd=wp.array(control.material_kd_host.reshape(-1, m)[worlds].ravel(), dtype=float, device=d),
+        springs=springs,
         particle_sqrt_inv_mass=wp.array(np.sqrt(w), dtype=float, device=d),
         inv_mass_host=w,
         q=wp.array(q, dtype=wp.vec3, device=d),
