@@ -338,22 +338,11 @@ def self_contact_change(sc: SelfContacts, params: Params, x: wp.array[wp.vec3], 
                         i: int, step: wp.vec3):  # fmt: skip
     """The change of the terms of :func:`self_contact_blocks` when vertex ``i`` moves by ``step``."""
     change = float(0.0)  # noqa: UP018 - a Warp variable the loop changes, not a constant
-    zero = wp.vec3(0.0)
     for k in range(sc.pairs.count[i]):
         idx, is_vt = pair_members(sc.topo, sc.lists, sc.pairs, sc.pairs.pair[i, k])
         which = member_of(idx, i)
         if which >= 0:
-            m0 = zero
-            m1 = zero
-            m2 = zero
-            m3 = zero
-            if which == 0:
-                m0 = step
-            elif which == 1:
-                m1 = step
-            elif which == 2:
-                m2 = step
-            else:
-                m3 = step
-            change += pair_change(sc, params, x, x_n, dt, idx, is_vt, wp.matrix_from_rows(m0, m1, m2, m3))
+            move = mat43(0.0)  # only member ``which`` (vertex i) moves
+            move[which] = step
+            change += pair_change(sc, params, x, x_n, dt, idx, is_vt, move)
     return change
