@@ -96,10 +96,13 @@ class _Worker:
     """The reading end of the worker's pipe."""
     outcome: tuple | None = None
     """(kind, payload) of its last message but progress: ``done``, ``fatal``, ``stopped`` or ``retry``."""
-    stopped: bool = False
-    """Asked by the parent to stop (SIGINT, again each second until it has ended)."""
     asked: float = -math.inf
-    """When the parent last sent it SIGINT (``time.monotonic()``)."""
+    """When the parent last sent it SIGINT (``time.monotonic()``; again each second until it has ended)."""
+
+    @property
+    def stopped(self) -> bool:
+        """Asked by the parent to stop."""
+        return self.asked > -math.inf
 
 
 class LocalRunner:
@@ -165,7 +168,6 @@ class LocalRunner:
         now = time.monotonic()
         for worker in running.values():
             if worker.process.pid is not None and now - worker.asked >= 1.0:
-                worker.stopped = True
                 worker.asked = now
                 try:
                     os.kill(worker.process.pid, signal.SIGINT)
