@@ -173,17 +173,22 @@ def vbd_vertex(m: Sweeps, c: ControlIn, s: Substep, world: int, local: int):
     t = float(1.0)  # noqa: UP018 - Warp variables the loop changes, not constants
     moved = int(0)  # noqa: UP018
     step = wp.vec3(0.0)
-    for _k in range(LINE_SEARCH_STEPS):
+    # A while loop, not a range: Warp unrolls a constant range in the CPU's one-thread frames (implicit_serial.py keeps
+    # the default unrolling), which inlined this body and local_change eight times into the frame and made its first
+    # build take 39 s on the CPU instead of 22 s; measured, the frame runs no slower (nearly every step takes its first
+    # try).
+    tries = int(0)  # noqa: UP018
+    while moved == 0 and tries < LINE_SEARCH_STEPS:
+        tries += 1
+        step = feasible_step(c.colliders, m.sc, c.params, x_n, world, i, s.alpha, touching, xi, newton * t)
+        slope = wp.dot(g, step)
+        if slope < 0.0:
+            change = wp.dot(g_q, step) + 0.5 * h_q * wp.dot(step, step)
+            change += local_change(m, c, s, world, local, m_h2, step, load)
+            if change <= ARMIJO * slope:
+                moved = 1
         if moved == 0:
-            step = feasible_step(c.colliders, m.sc, c.params, x_n, world, i, s.alpha, touching, xi, newton * t)
-            slope = wp.dot(g, step)
-            if slope < 0.0:
-                change = wp.dot(g_q, step) + 0.5 * h_q * wp.dot(step, step)
-                change += local_change(m, c, s, world, local, m_h2, step, load)
-                if change <= ARMIJO * slope:
-                    moved = 1
-            if moved == 0:
-                t *= 0.5
+            t *= 0.5
     if moved == 1:
         x[i] = xi + step
         # The residual: the full Newton step as far as the contacts and the bounds let the vertex go (a vertex held at
