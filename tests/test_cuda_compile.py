@@ -1,7 +1,9 @@
 """Every kernel module compiles for an H100/H200 (sm_90) with NVRTC, which warp-lang ships, so the CUDA
 build of every kernel is compiled on every CI run, GPU or not, and the CUDA default kernel's register use
 is checked (a 1024-thread block kernel once failed on an H100 with CUDA error 701, too many resources
-requested)."""
+requested): the default kernel's modules are assembled to cubins for their register counts, the others
+compiled to PTX (NVRTC's whole compile but the assembler, which the driver runs when it loads them: alone on a
+2-core CI machine this test took 48 s so, 69 s assembling every module)."""
 
 import os
 import struct
@@ -73,19 +75,23 @@ def register_counts(cubin: str) -> dict:
 
 @pytest.mark.skipif(90 not in _nvrtc_archs(), reason="this warp-lang build has no NVRTC for sm_90")
 def test_kernels_compile_for_cuda():
-    from cloth_warp.kernels.verlet import frame_serial_kernel, stage_kernel, step_gather_kernel, substep_stages
+    from cloth_warp.kernels.verlet import stage_kernel, step_gather_kernel, substep_stages
 
     modules = kernel_modules()
-    # The kernels made by factories, one module per variant (the serial frame is the CPU's, but compiles anywhere).
-    variants = [("grid", True, False), ("rows", True, False), ("grid", False, True), ("rows", True, True)]
-    modules += [step_gather_kernel(*v).module for v in variants]
-    modules += [frame_serial_kernel(layout).module for layout in ("grid", "springs")]
-    # The atomic solver's stages (a module each, made by a factory): springs, wind, particles.
+    # The atomic solver's stages (a module each, made by a factory): springs, wind, particles. (The serial frame,
+    # frame_serial_kernel, is the CPU's alone, as the implicit solver's one-thread frames.)
     stages = {s for layout in ("grid", "springs") for s in substep_stages(layout, bending=True, aero=True)}
     modules += list({stage_kernel(s).module.name: stage_kernel(s).module for s in stages}.values())
+    # The CUDA default kernel, one module per variant (made by a factory), to cubins for its registers.
+    variants = [("grid", True, False), ("rows", True, False), ("grid", False, True), ("rows", True, True)]
+    gathers = [step_gather_kernel(*v).module for v in variants]
     # Into Warp's kernel cache, under each module's hash, as every kernel: a module compiles once, and again only
     # when it changes (into a temporary folder every module took minutes of NVRTC on each run of the suite).
-    cubins = [path for module in modules for path in wp.compile_aot_module(module, arch=90, use_ptx=False)]
+    ptx = [path for module in modules for path in wp.compile_aot_module(module, arch=90, use_ptx=True)]
+    cubins = [path for module in gathers for path in wp.compile_aot_module(module, arch=90, use_ptx=False)]
+    assert len(ptx) == len(modules) and len(cubins) == len(gathers), (ptx, cubins)
+    for path in ptx:
+        assert str(path).endswith(".ptx") and os.path.getsize(path) > 0, path
     counts = {}
     for cubin in cubins:
         assert str(cubin).endswith(".cubin") and os.path.isfile(cubin), cubin
