@@ -319,9 +319,11 @@ def _settled(integrator, device, worlds=1, colliders=False, **kwargs):
 def test_settles_where_the_explicit_solver_settles(device):
     """A static equilibrium does not depend on the integrator: a sheet hanging from its top edge settles to the
     explicit solver's shape within 1 mm (frictionless and with one equilibrium: with friction the rest state
-    depends on the path, which backward Euler's damping changes)."""
+    depends on the path, which backward Euler's damping changes). At tolerance 1e-3 the shapes agree to 0.01 mm on
+    the CPU; 1e-4 is below float32's floor at rest (567 of 600 substeps stopped at the sweep cap, 12 s for the same
+    shape)."""
     explicit = _settled("verlet", device).positions()
-    implicit = _settled("implicit", device, tolerance=1e-4).positions()
+    implicit = _settled("implicit", device, tolerance=1e-3).positions()
     assert np.abs(implicit - explicit).max() < 1e-3
     model = model_of([grid_cloth(10, pin="top-edge", orientation="xy", center=(0.0, 1.0, 0.0))], device)
     assert np.abs(explicit - model.initial_q).max() > 2e-3  # gravity stretched it (3 mm): an equilibrium to match
