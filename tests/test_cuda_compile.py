@@ -2,8 +2,8 @@
 build of every kernel is compiled on every CI run, GPU or not, and the CUDA default kernel's register use
 is checked (a 1024-thread block kernel once failed on an H100 with CUDA error 701, too many resources
 requested): the default kernel's modules are assembled to cubins for their register counts, the others
-compiled to PTX (NVRTC's whole compile but the assembler, which the driver runs when it loads them: alone on a
-2-core CI machine this test took 48 s so, 69 s assembling every module)."""
+compiled to PTX (NVRTC's whole compile but the assembler, which the driver runs when it loads them). Alone, on a
+2-core machine with an empty cache: 48 s, where assembling every module (the CPU's serial frames too) took 69 s."""
 
 import os
 import struct
