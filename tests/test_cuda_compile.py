@@ -86,7 +86,8 @@ def test_kernels_compile_for_cuda():
     variants = [("grid", True, False), ("rows", True, False), ("grid", False, True), ("rows", True, True)]
     gathers = [step_gather_kernel(*v).module for v in variants]
     # Into Warp's kernel cache, under each module's hash, as every kernel: a module compiles once, and again only
-    # when it changes (into a temporary folder every module took minutes of NVRTC on each run of the suite).
+    # when it changes (into a temporary folder every module took minutes of NVRTC on each run of the suite). The PTX
+    # is this check's alone: a GPU run builds and caches its own cubins.
     ptx = [path for module in modules for path in wp.compile_aot_module(module, arch=90, use_ptx=True)]
     cubins = [path for module in gathers for path in wp.compile_aot_module(module, arch=90, use_ptx=False)]
     assert len(ptx) == len(modules) and len(cubins) == len(gathers), (ptx, cubins)
