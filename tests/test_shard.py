@@ -3,6 +3,7 @@ the single-process run's bits, copy by copy, through a dead worker too; bad inpu
 is written."""
 
 import os
+import re
 
 import numpy as np
 import pytest
@@ -145,8 +146,6 @@ def kept_ends(summary: str, copies: int) -> list:
 
 
 def test_a_shard_that_blows_up_is_named_and_not_retried(tmp_path):
-    import re
-
     with pytest.raises(cw.SimulationError, match=r"shard 2 \(copies 4-5\).*batch copy 5") as info:
         run_sharded(blow_up_scene(), tmp_path / "run.usda", shards=4, devices="cpu,cpu", checkpoint_every=0)
     message = str(info.value)
@@ -171,8 +170,14 @@ def test_a_failed_rerun_leaves_the_earlier_output_as_it_was(tmp_path):
     out = tmp_path / "run.usda"
     run_sharded(sweep_scene(), out, shards=2, devices="cpu,cpu", checkpoint_every=EVERY)
     before = stage_copies(out)
-    with pytest.raises(cw.SimulationError, match=f"kept in {tmp_path / 'run.partial.usda'} \\(frames 0-"):
+    with pytest.raises(cw.SimulationError) as info:
         run_sharded(blow_up_scene(), out, shards=2, devices="cpu,cpu", checkpoint_every=EVERY)
+    kept = re.search(rf"kept in {re.escape(str(tmp_path / 'run.partial.usda'))} \((.*)\)$", str(info.value))
+    assert kept, info.value
+    # Copy 5's shard kept its frame 0; the shard beside it, stopped, its frames so far: none where the machine is busy
+    # and it had not finished its first frame when copy 5 blew up (seen once, in a cold suite on two cores).
+    ends = kept_ends(kept[1], 8)
+    assert ends[4:] == [0] * 4 and (ends[:4] == [None] * 4 or ends[0] is not None and ends[:4] == [ends[0]] * 4), ends
     assert_same_copies(before, out)  # its shard layers (run.shards/) untouched
     validate_usd(tmp_path / "run.partial.usda")  # the failed run's, under run.partial.shards/
     assert sorted(os.listdir(tmp_path)) == ["run.partial.shards", "run.partial.usda", "run.shards", "run.usda"]
