@@ -620,8 +620,8 @@ def main(argv=None) -> int:
             label = f"-seed{seed}" if args.imperfection > 0.0 else ""
             for integrator in integrators:
                 case = {"case": f"cusick-{preset}-{integrator}{label}", "preset": preset, "integrator": integrator}
-                call = functools.partial(drape, preset, integrator, usd_dir=args.usd, seed=seed, **specimen_args)
-                r = run(case, functools.partial(call, **common))
+                r = run(case, functools.partial(drape, preset, integrator, usd_dir=args.usd, seed=seed,
+                                                **specimen_args, **common))  # fmt: skip
                 if "error" not in r:
                     done[integrator] = r["case"]
             if args.cross and len(done) == 2:
