@@ -103,6 +103,11 @@ class Run:
         self.wall += elapsed
         self.frames += frames
 
+    @property
+    def cost(self) -> float:
+        """Wall time per simulated second over the measured frames (all but the warm-up)."""
+        return self.wall / ((self.frames - 1) / FPS)
+
 
 def measure(device, n, frames, rounds, tolerances, methods, self_collision=False) -> list[dict]:
     runs = [Run(device, n, "explicit", "verlet")]
@@ -118,12 +123,12 @@ def measure(device, n, frames, rounds, tolerances, methods, self_collision=False
             run.step_measured(block)
     explicit = runs[0]
     reference = explicit.sim.positions(copy=True).astype(np.float64)
-    cost0 = explicit.wall / ((explicit.frames - 1) / FPS)
+    cost0 = explicit.cost
     records = []
     for run in runs:
         sim = run.sim
         q = sim.positions().astype(np.float64)
-        cost = run.wall / ((run.frames - 1) / FPS)  # the measured frames: all but the warm-up
+        cost = run.cost
         record = dict(
             case=f"cotton-{n}-{run.label}",
             device=str(sim.device),
