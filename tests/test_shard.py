@@ -177,7 +177,7 @@ def test_a_failed_rerun_leaves_the_earlier_output_as_it_was(tmp_path):
     # Copy 5's shard kept its frame 0; the shard beside it, stopped, its frames so far: none where the machine is busy
     # and it had not finished its first frame when copy 5 blew up (seen once, in a cold suite on two cores).
     ends = kept_ends(kept[1], 8)
-    assert ends[4:] == [0] * 4 and (ends[:4] == [None] * 4 or ends[0] is not None and ends[:4] == [ends[0]] * 4), ends
+    assert ends[4:] == [0] * 4 and len(set(ends[:4])) == 1, ends  # the other shard's copies alike, frames or none
     assert_same_copies(before, out)  # its shard layers (run.shards/) untouched
     validate_usd(tmp_path / "run.partial.usda")  # the failed run's, under run.partial.shards/
     assert sorted(os.listdir(tmp_path)) == ["run.partial.shards", "run.partial.usda", "run.shards", "run.usda"]
