@@ -25,6 +25,10 @@ of the motion lets it come to rest. Copies stop independently (a copy's result n
 ``max_sweeps`` caps every step; a step that reaches the cap is counted. The first guess is the inertial
 extrapolation without gravity, ``x_n + decay dq_n``: a cloth at rest starts at its solution (the inertial target
 ``y`` would start every step a ``g h^2`` sag away from it, which the sweeps of a stiff cloth never fully undo).
+The target and the iterate's motion are kept as displacements from ``x_n`` (``Substep.y``, ``Substep.u``), the
+positions ``x`` beside them for the terms of positions: a short substep's ``g h^2`` is below float32's resolution of
+a coordinate near 1 m, and a difference of positions lost it (at 600 substeps of a 60 fps frame the cloth stood
+still).
 
 Every stage is a ``@wp.func`` over one item (a vertex, a copy, an edge), and the tables ``BEGIN``, ``ITERATION``
 and ``END`` at the end of this file are the one statement of their order: the solver launches them one item a
@@ -62,6 +66,7 @@ from .implicit_types import (
     Solve,
     Substep,
     Sweeps,
+    moved_to,
 )
 from .params import Params
 from .self_collide import planar_bounded
@@ -88,20 +93,20 @@ is within ``tolerance * MOTION_CEILING`` of the spacing (3e-3 at the default tol
 
 
 @wp.func
-def inertial_target(params: Params, q: wp.vec3, dq: wp.vec3, i: int, dt: float):
-    """``(y, x0)`` of particle ``i``: the inertial target ``x_n + decay dq_n + g h^2`` and the first guess
-    ``x_n + decay dq_n`` (a pinned particle's own position, twice)."""
-    y = q
-    x0 = q
+def inertial_target(params: Params, dq: wp.vec3, i: int, dt: float):
+    """``(y, u0)`` of particle ``i``, displacements from ``x_n``: the inertial target's ``decay dq_n + g h^2`` and the
+    first guess's ``decay dq_n`` (a pinned particle's zero, twice)."""
+    y = wp.vec3(0.0)
+    u0 = wp.vec3(0.0)
     if params.inv_mass[i] != 0.0:
         world = i // params.particles_per_world
         decay = 1.0
         drag = params.drag[world]
         if drag > 0.0:
             decay = wp.exp(-drag * dt)
-        x0 = q + dq * decay
-        y = x0 + params.gravity[world] * (dt * dt)
-    return y, x0
+        u0 = dq * decay
+        y = u0 + params.gravity[world] * (dt * dt)
+    return y, u0
 
 
 @wp.func(inline=True)
@@ -116,18 +121,23 @@ def begin_vertex(air: Air, c: ControlIn, s: Substep, i: int):
     q_in = s.x_n
     dq_in = s.dq_n
     dt = s.dt
-    yi, x0 = inertial_target(params, q_in[i], dq_in[i], i, dt)
+    qi = q_in[i]
+    yi, u0 = inertial_target(params, dq_in[i], i, dt)
+    x0 = qi + u0
     ppw = params.particles_per_world
     world = i // ppw
     if params.inv_mass[i] == 0.0:
         held, target = handle_target(c.handles, i - world * ppw, world, s.alpha)
         if held != 0:
-            yi = target
             x0 = target
+            u0 = target - qi
+            yi = u0
     else:
         if collider_count(colliders, world) > 0:
             r = params.radius[i]
-            x0 = project_out_particle(colliders, i, x0, r + 0.5 * contact_band(r), world, s.alpha)
+            xp = project_out_particle(colliders, i, x0, r + 0.5 * contact_band(r), world, s.alpha)
+            u0 = moved_to(qi, u0, x0, xp)
+            x0 = xp
         if air.enabled != 0:
             t = c.forces.time[0] + s.alpha * s.frame_dt - dt
             ca, b = aero_vertex_drag(c.forces, world, i - world * ppw, world * ppw, q_in, dq_in, 1.0 / dt, t)
@@ -135,6 +145,7 @@ def begin_vertex(air: Air, c: ControlIn, s: Substep, i: int):
             air.b[i] = b
     s.y[i] = yi
     s.x[i] = x0
+    s.u[i] = u0
     return 0
 
 
@@ -191,11 +202,12 @@ def vbd_vertex(m: Sweeps, c: ControlIn, s: Substep, world: int, local: int):
             t *= 0.5
     if moved == 1:
         x[i] = xi + step
+        s.u[i] = s.u[i] + step
         # The residual: the full Newton step as far as the contacts and the bounds let the vertex go (a vertex held at
         # its bound has converged when its step points past it).
         full = feasible_step(c.colliders, m.sc, c.params, x_n, world, i, s.alpha, touching, xi, newton)
         wp.atomic_max(m.solve.residual, world, wp.length(full) / m.solve.spacing[local])
-    wp.atomic_max(m.solve.motion, world, wp.length(x[i] - x_n[i]) / m.solve.spacing[local])
+    wp.atomic_max(m.solve.motion, world, wp.length(s.u[i]) / m.solve.spacing[local])
     return 0
 
 
@@ -206,9 +218,11 @@ def feasible_step(colliders: Colliders, sc: SelfContacts, params: Params, x_n: w
     free vertex's model overshoots), and within its self-contact bounds."""
     if collider_count(colliders, world) > 0 and touching == 0:
         r = params.radius[i]
-        step = project_out_particle(colliders, i, xi + step, r + 0.5 * contact_band(r), world, alpha) - xi
+        p = xi + step
+        step = moved_to(xi, step, p, project_out_particle(colliders, i, p, r + 0.5 * contact_band(r), world, alpha))
     if sc.enabled != 0:
-        step = planar_bounded(sc.topo, sc.lists, sc.pairs, params, sc.gamma, i, xi + step) - xi
+        p = xi + step
+        step = moved_to(xi, step, p, planar_bounded(sc.topo, sc.lists, sc.pairs, params, sc.gamma, i, p))
     return step
 
 
@@ -310,7 +324,7 @@ def finish_check(solve: Solve):
 
 @wp.func(inline=True)
 def end_vertex(c: ControlIn, s: Substep, i: int):
-    """The step's displacement ``x - x_n``; restitution for a collider the vertex came in against; the position
+    """The step's displacement ``u``; restitution for a collider the vertex came in against; the position
     projected out of the colliders (the barrier leaves it up to a micrometre inside), which the displacement does
     not see. A pinned particle stays; a held one is at its target, its move the displacement."""
     params = c.params
@@ -326,7 +340,7 @@ def end_vertex(c: ControlIn, s: Substep, i: int):
         dq_out[i] = dq
         return 0
     q = x[i]
-    dq = q - xn
+    dq = s.u[i]
     count = collider_count(colliders, world)
     if count > 0:
         r = params.radius[i]
@@ -368,11 +382,14 @@ def begin_step_item(m: Sweeps, c: ControlIn, s: Substep, tid: int):
 
 
 @wp.kernel
-def bound_start(sc: SelfContacts, params: Params, x: wp.array[wp.vec3]):
+def bound_start(sc: SelfContacts, params: Params, x: wp.array[wp.vec3], u: wp.array[wp.vec3]):
     """The first guess within the self-contact bounds of the substep's start (the extrapolation could cross)."""
     i = wp.tid()
     if params.inv_mass[i] != 0.0:
-        x[i] = planar_bounded(sc.topo, sc.lists, sc.pairs, params, sc.gamma, i, x[i])
+        xi = x[i]
+        xb = planar_bounded(sc.topo, sc.lists, sc.pairs, params, sc.gamma, i, xi)
+        u[i] = u[i] + moved_to(xi, wp.vec3(0.0), xi, xb)  # the bound's move, if it made one
+        x[i] = xb
 
 
 @wp.kernel

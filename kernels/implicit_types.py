@@ -99,18 +99,36 @@ class ControlIn:
 class Substep:
     """The substep the stages work on: its start ``x_n`` and last displacement ``dq_n`` (read), its inertial target
     ``y`` (written by its first stage, read by the sweeps), the iterate ``x`` (the first guess written by the first
-    stage, swept, projected by the last), the displacement ``dq_out`` (written by the last stage), its length ``dt``
-    and end ``alpha`` (a fraction of the frame of length ``frame_dt``), and the item counts of its stages."""
+    stage, swept, projected by the last) and its displacement ``u`` from the start, the displacement ``dq_out``
+    (written by the last stage), its length ``dt`` and end ``alpha`` (a fraction of the frame of length
+    ``frame_dt``), and the item counts of its stages.
+
+    The target and the motion are displacements from ``x_n``, not positions: a short substep moves a vertex less
+    than float32 resolves at its coordinates (gravity's ``g h^2`` at 600 substeps of a 60 fps frame is 7.6 nm, a
+    sixteenth of the resolution at 1 m), so a target or a velocity taken as a difference of positions loses it, and
+    the cloth stood still. ``x`` is kept beside ``u`` (``x = x_n + u`` rounded) for the terms of positions."""
 
     x_n: wp.array[wp.vec3]
     dq_n: wp.array[wp.vec3]
     y: wp.array[wp.vec3]
+    """The inertial target's displacement from ``x_n``."""
     x: wp.array[wp.vec3]
+    u: wp.array[wp.vec3]
+    """The iterate's displacement from ``x_n``."""
     dq_out: wp.array[wp.vec3]
     dt: float
     alpha: float
     frame_dt: float
     sizes: Sizes
+
+
+@wp.func
+def moved_to(x: wp.vec3, u: wp.vec3, p: wp.vec3, xp: wp.vec3):
+    """The move ``u`` that took ``x`` to ``p`` (rounded), once a projection has moved ``p`` to ``xp``: ``u`` itself
+    where it left ``p`` as it was (float32 positions round a small move; ``u`` keeps it), else ``xp - x``."""
+    if xp[0] == p[0] and xp[1] == p[1] and xp[2] == p[2]:
+        return u
+    return xp - x
 
 
 @wp.func(inline=True)

@@ -161,16 +161,29 @@ def fixed_vec(acc: wp.array2d[wp.int64], i: int):
     return wp.vec3(wp.float32(acc[i, 0]), wp.float32(acc[i, 1]), wp.float32(acc[i, 2])) * (1.0 / FIXED_POINT)
 
 
-@wp.kernel(grid_stride=False)
-def bound_displacement(params: Params, q_in: wp.array[wp.vec3], q: wp.array[wp.vec3], contacts: ContactLists):
-    """Each copy's least and largest proposed substep displacement per axis, into ``contacts.ref_lo`` and
-    ``contacts.ref_hi`` (float min and max: exact, so order independent); the rest of ``contacts`` is not read."""
-    i = wp.tid()
-    w = i // params.particles_per_world
-    u = q[i] - q_in[i]
+@wp.func
+def note_displacement(contacts: ContactLists, w: int, u: wp.vec3):
+    """Copy ``w``'s least and largest proposed substep displacement per axis, with ``u`` (float min and max: exact, so
+    order independent)."""
     for k in range(3):
         wp.atomic_min(contacts.ref_lo, w, k, u[k])
         wp.atomic_max(contacts.ref_hi, w, k, u[k])
+    return 0
+
+
+@wp.kernel(grid_stride=False)
+def bound_displacement(params: Params, q_in: wp.array[wp.vec3], q: wp.array[wp.vec3], contacts: ContactLists):
+    """Each copy's least and largest proposed substep displacement per axis (from ``q_in`` to ``q``), into
+    ``contacts.ref_lo`` and ``contacts.ref_hi``; the rest of ``contacts`` is not read."""
+    i = wp.tid()
+    note_displacement(contacts, i // params.particles_per_world, q[i] - q_in[i])
+
+
+@wp.kernel(grid_stride=False)
+def bound_proposed(params: Params, u: wp.array[wp.vec3], contacts: ContactLists):
+    """:func:`bound_displacement` of proposed displacements ``u`` (the implicit solver's inertial targets')."""
+    i = wp.tid()
+    note_displacement(contacts, i // params.particles_per_world, u[i])
 
 
 @wp.func

@@ -27,6 +27,7 @@ def local_change(
     i = base + local
     xi = s.x[i]
     xni = s.x_n[i]
+    dxi = s.u[i]
     inv_h = 1.0 / s.dt
     mb = world * c.params.materials_per_world
     change = float(0.0)  # noqa: UP018 - a Warp variable the loops change, not a constant
@@ -37,11 +38,11 @@ def local_change(
                                 c.params.material_ke[mat], c.params.material_kd[mat] * inv_h)  # fmt: skip
     if collider_count(c.colliders, world) > 0:
         clock = contact_clock(s)
-        change += collider_change(c.colliders, clock, i, xi, xi - xni, step, c.params.radius[i], m_h2 * s.dt * s.dt,
+        change += collider_change(c.colliders, clock, i, xi, dxi, step, c.params.radius[i], m_h2 * s.dt * s.dt,
                                   world, load)  # fmt: skip
     if m.air.enabled != 0:
         ca = m.air.c[i]
-        change += wp.dot(ca * (xi - xni) * inv_h - m.air.b[i], step) + 0.5 * inv_h * wp.dot(step, ca * step)
+        change += wp.dot(ca * dxi * inv_h - m.air.b[i], step) + 0.5 * inv_h * wp.dot(step, ca * step)
     if m.limits.edges_per_world > 0:
         eb = world * m.limits.edges_per_world
         for k in range(m.limits.offsets[local], m.limits.offsets[local + 1]):
@@ -57,7 +58,7 @@ def local_change(
             change += limit_change(xi - pin, step, m.limits.tether_rest[k], m.limits.tether_limit[k], lam,
                                    LIMIT_STIFFNESS * m_h2)  # fmt: skip
     if m.sc.enabled != 0:
-        change += self_contact_change(m.sc, c.params, s.x, s.x_n, s.dt, i, step)
+        change += self_contact_change(m.sc, c.params, s.x, s.u, s.dt, i, step)
     return change
 
 
@@ -72,8 +73,8 @@ def vertex_system(m: Sweeps, c: ControlIn, s: Substep, world: int, local: int, m
     inv_h = 1.0 / s.dt
     xi = s.x[i]
     xni = s.x_n[i]
-    dxi = xi - xni
-    g_q = m_h2 * (xi - s.y[i])
+    dxi = s.u[i]
+    g_q = m_h2 * (dxi - s.y[i])
     h_q = m_h2
     g = wp.vec3(0.0)
     hess = wp.mat33(0.0)
@@ -94,7 +95,7 @@ def vertex_system(m: Sweeps, c: ControlIn, s: Substep, world: int, local: int, m
             j = base + m.bending.neighbor[k]
             qij = m.bending.weight[k]
             # (Q z)_i = sum_j Q_ij (z_j - z_i): bending of x, Rayleigh damping of the displacement.
-            g_q += qij * (kb * (s.x[j] - xi) + kb_h * ((s.x[j] - s.x_n[j]) - dxi))
+            g_q += qij * (kb * (s.x[j] - xi) + kb_h * (s.u[j] - dxi))
             diag -= qij
         h_q += (kb + kb_h) * diag
     if m.limits.edges_per_world + m.limits.tethers_per_world > 0:
@@ -102,7 +103,7 @@ def vertex_system(m: Sweeps, c: ControlIn, s: Substep, world: int, local: int, m
         g += gl
         hess += hl
     if m.sc.enabled != 0:
-        gp, hp = self_contact_blocks(m.sc, c.params, s.x, s.x_n, s.dt, i)
+        gp, hp = self_contact_blocks(m.sc, c.params, s.x, s.u, s.dt, i)
         g += gp
         hess += hp
     if m.air.enabled != 0:

@@ -208,7 +208,9 @@ class ImplicitSolver(Solver):
         s.tolerance = self.tolerance
         s.max_sweeps = self.iterations
         self.y = wp.zeros(model.particle_count, dtype=wp.vec3, device=d)
-        """The inertial target of the substep [m] (scratch)."""
+        """The inertial target of the substep, a displacement from its start [m] (scratch)."""
+        self.u = wp.zeros(model.particle_count, dtype=wp.vec3, device=d)
+        """The iterate's displacement from the substep's start [m] (scratch, beside the iterate's positions)."""
         self.air = Air()
         """The wind's terms of the substep (written at its start; allocated once a copy has wind)."""
         self._air_arrays(control.has_wind)
@@ -295,8 +297,8 @@ class ImplicitSolver(Solver):
                   outputs=[sc.pairs], device=d)  # fmt: skip
         wp.launch(self_collide.sort_vertex_pairs, dim=det.particle_count, inputs=[sc.pairs], device=d)
         if first:
-            wp.launch(self_collide.bound_displacement, dim=det.particle_count,
-                      inputs=[control.params, q, self.y, lists], device=d)  # fmt: skip
+            wp.launch(self_collide.bound_proposed, dim=det.particle_count, inputs=[control.params, self.y, lists],
+                      device=d)  # fmt: skip
             wp.launch(self_collide.common_displacement, dim=self.model.world_count, inputs=[lists], device=d)
         else:
             lists.ref.zero_()
@@ -328,7 +330,7 @@ class ImplicitSolver(Solver):
 
     def _substep(self, state_in, state_out, alpha: float, dt: float, frame_dt: float) -> Substep:
         s = Substep()
-        s.x_n, s.dq_n, s.y = state_in.particle_q, state_in.particle_dq, self.y
+        s.x_n, s.dq_n, s.y, s.u = state_in.particle_q, state_in.particle_dq, self.y, self.u
         s.x, s.dq_out = state_out.particle_q, state_out.particle_dq
         s.dt, s.alpha, s.frame_dt = float(dt), float(alpha), float(frame_dt)
         s.sizes = self.sizes
@@ -360,8 +362,8 @@ class ImplicitSolver(Solver):
             self._launch(implicit.BEGIN, m, c, s, control, state_in, q_out)
             if self.detection is not None:
                 self._detect(control, state_in.particle_q, state_in.particle_dq, first=True)
-                wp.launch(implicit.bound_start, dim=n, inputs=[self.self_contacts, control.params], outputs=[q_out],
-                          device=self.device)  # fmt: skip
+                wp.launch(implicit.bound_start, dim=n, inputs=[self.self_contacts, control.params],
+                          outputs=[q_out, self.u], device=self.device)  # fmt: skip
             if self.serial:
                 # Rounds of sweeps in one launch each, detection between them, until every copy has converged.
                 while True:

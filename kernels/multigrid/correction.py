@@ -20,7 +20,7 @@ from cloth_warp.kernels.energy import (
     slide_on_contacts,
     spring_change,
 )
-from cloth_warp.kernels.implicit_types import ControlIn, Substep, Sweeps, contact_clock
+from cloth_warp.kernels.implicit_types import ControlIn, Substep, Sweeps, contact_clock, moved_to
 from cloth_warp.kernels.self_collide import pair_members, planar_bounded
 
 from .hierarchy import (
@@ -63,20 +63,23 @@ def propose_vertex(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int
     if length > limit:
         add = add * (limit / length)
     xi = s.x[i]
-    x_new = xi + add
+    move = add
     if collider_count(c.colliders, world) > 0:
         # A smooth correction moves a vertex as its coarse nodes move, which the free vertices around it pull into
         # a collider it rests on: in contact it only slides or leaves (else the next sweep undoes it, and the two
         # cycle); clear of the colliders, it never enters a contact band (as a sweep's step).
         r = c.params.radius[i]
         if contact_depth(c.colliders, i, xi, r, world, s.alpha) > 0.0:
-            x_new = xi + slide_on_contacts(c.colliders, i, xi, r, world, s.alpha, add)
+            move = slide_on_contacts(c.colliders, i, xi, r, world, s.alpha, add)
         else:
-            x_new = project_out_particle(c.colliders, i, x_new, r + 0.5 * contact_band(r), world, s.alpha)
+            p = xi + move
+            move = moved_to(xi, move, p, project_out_particle(c.colliders, i, p, r + 0.5 * contact_band(r), world,
+                                                              s.alpha))  # fmt: skip
     if m.sc.enabled != 0:
-        x_new = planar_bounded(m.sc.topo, m.sc.lists, m.sc.pairs, c.params, m.sc.gamma, i, x_new)
-    wp.atomic_max(m.solve.residual, world, wp.length(x_new - xi) / m.solve.spacing[local])
-    h.e[row] = x_new - xi
+        p = xi + move
+        move = moved_to(xi, move, p, planar_bounded(m.sc.topo, m.sc.lists, m.sc.pairs, c.params, m.sc.gamma, i, p))
+    wp.atomic_max(m.solve.residual, world, wp.length(move) / m.solve.spacing[local])
+    h.e[row] = move
     return 0
 
 
@@ -123,7 +126,6 @@ change_rest_vertex = _change_stage(1, STEPS)
 def own_change(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int, local: int, k0: int, k1: int):
     """Vertex ``local``'s own terms' change (inertia, bending, wind, colliders, tethers) for each fraction of its
     share (fractions ``k0 .. k1 - 1``), and with ``k0 = 0`` its part of the slope ``grad . e``."""
-    x_n = s.x_n
     dt = s.dt
     ppw = c.params.particles_per_world
     base = world * ppw
@@ -132,7 +134,7 @@ def own_change(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int, lo
     row = node_index(h, 0, world, local)
     e = h.e[row]
     xi = s.x[i]
-    xni = x_n[i]
+    dxi = s.u[i]
     inv_h = 1.0 / dt
     if w != 0.0:
         m_h2 = inv_h * inv_h / w
@@ -147,9 +149,9 @@ def own_change(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int, lo
             for k in range(m.bending.offsets[local], m.bending.offsets[local + 1]):
                 j = base + m.bending.neighbor[k]
                 qij = m.bending.weight[k]
-                g_b += qij * (kb * (s.x[j] - xi) + kb_h * ((s.x[j] - x_n[j]) - (xi - xni)))
+                g_b += qij * (kb * (s.x[j] - xi) + kb_h * (s.u[j] - dxi))
                 he += (h.e[node_index(h, 0, world, m.bending.neighbor[k])] - e) * (qij * (kb + kb_h))
-        g_i = m_h2 * (xi - s.y[i]) + g_b
+        g_i = m_h2 * (dxi - s.y[i]) + g_b
         quad = m_h2 * wp.dot(e, e) + wp.dot(e, he)
         clock = contact_clock(s)
         for k in range(k0, k1):
@@ -157,11 +159,9 @@ def own_change(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int, lo
             change = t * wp.dot(g_i, e) + 0.5 * t * t * quad
             if m.air.enabled != 0:
                 ce = m.air.c[i] * e
-                change += t * wp.dot(m.air.c[i] * (xi - xni) * inv_h - m.air.b[i], e) + 0.5 * t * t * inv_h * wp.dot(
-                    e, ce
-                )
+                change += t * wp.dot(m.air.c[i] * dxi * inv_h - m.air.b[i], e) + 0.5 * t * t * inv_h * wp.dot(e, ce)
             if collider_count(c.colliders, world) > 0:
-                change += collider_change(c.colliders, clock, i, xi, xi - xni, e * t, c.params.radius[i], 1.0 / w,
+                change += collider_change(c.colliders, clock, i, xi, dxi, e * t, c.params.radius[i], 1.0 / w,
                                           world, h.load[i])  # fmt: skip
             if m.limits.tethers_per_world > 0:
                 tb = world * m.limits.tethers_per_world
@@ -239,7 +239,7 @@ def owned_pairs_change(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world:
             for q in range(k0, k1):
                 t = step_fraction(q)
                 move = wp.matrix_from_rows(e0 * t, e1 * t, e2 * t, e3 * t)
-                change = pair_change(m.sc, c.params, s.x, s.x_n, s.dt, idx, is_vt, move)
+                change = pair_change(m.sc, c.params, s.x, s.u, s.dt, idx, is_vt, move)
                 add_change(h, world, q, change)
     return 0
 
@@ -296,5 +296,7 @@ def apply_vertex(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int, 
     t = h.accepted[world]
     if t > 0.0:
         i = world * c.params.particles_per_world + local
-        s.x[i] = s.x[i] + h.e[node_index(h, 0, world, local)] * t
+        move = h.e[node_index(h, 0, world, local)] * t
+        s.x[i] = s.x[i] + move
+        s.u[i] = s.u[i] + move
     return 0

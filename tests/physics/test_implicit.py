@@ -305,6 +305,24 @@ def test_a_mesh_cloth_falls_freely():
     assert abs(fell["implicit"] - fell["verlet"]) < 0.01 + 0.02 * fell["verlet"], fell
 
 
+def test_short_substeps_keep_their_motion():
+    """A substep's motion below float32's resolution of the cloth's coordinates is not lost: cotton at 2 m in free
+    fall at 1000 substeps a frame (gravity's ``g h^2`` is 2.7 nm a substep, a ninetieth of the resolution at 2 m)
+    falls in 0.1 s what backward Euler's N steps give exactly, ``g t^2 / 2 (1 + 1/N)``, within 0.2%, as at 4
+    substeps; with the target and the motion taken as differences of positions it stood still (0.0 m)."""
+    fell = {}
+    for substeps in (4, 1000):
+        cloth = Cloth(name="sheet", resolution=(6, 6), size=(1.0, 1.0), center=(0.0, 2.0, 0.0), orientation="xz",
+                      material="cotton")  # fmt: skip
+        scene = Scene(simulation=Simulation(integrator="implicit", substeps=substeps), cloths=[cloth])
+        sim = Simulator.from_scene(scene, device="cpu")
+        y0 = sim.positions()[:, 1].mean()
+        sim.step(6)
+        fell[substeps] = float(y0 - sim.positions()[:, 1].mean())
+    for substeps, distance in fell.items():
+        assert distance == pytest.approx(0.5 * 9.8 * 0.1**2 * (1.0 + 1.0 / (6 * substeps)), rel=2e-3), fell
+
+
 def _settled(integrator, device, worlds=1, colliders=False, **kwargs):
     # Vertical and pinned along its top edge: one equilibrium (a sheet hung from two corners can buckle
     # either way along its free top edge).
