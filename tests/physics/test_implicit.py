@@ -178,9 +178,10 @@ def _stiff_cloth(integrator, sphere=False, drag=1.0, frames=150, **simulation):
 def test_stiff_cloth_comes_to_rest_at_one_step_a_frame():
     """ke 1e5 at one implicit step a frame (explicit integration needs about 600 substeps), hung from two corners at
     drag 2: over the last 0.5 s of 2.5 s it moves no more than the explicit cloth (+10 mm, the issue's bound; measured
-    46 mm against 247), and its converged result does not depend on the cap (200 or 1000 sweeps: the same bits). Over
-    a sphere and the floor at drag 1 it rests after 4 s like the explicit cloth (+10 mm; measured 2.9 mm against 2.1),
-    whatever the cap, and a larger cap never makes it worse (before issue 20: 20 mm at 30 sweeps, 239 mm at 100)."""
+    98.8 mm against 247), and its converged result does not depend on the cap (200 or 1000 sweeps: the same bits).
+    Over a sphere and the floor at drag 1 it rests after 4 s like the explicit cloth (+10 mm; measured 2.45 mm against
+    2.15), whatever the cap, and a larger cap never makes it worse (before issue 20: 20 mm at 30 sweeps, 239 mm at
+    100)."""
     explicit, sim = _stiff_cloth("verlet", drag=2.0)
     assert sim.substeps > 500
     moved, a = _stiff_cloth("implicit", drag=2.0, substeps=1, iterations=200)
