@@ -113,9 +113,11 @@ def test_cotton_stretches_as_it_does_explicitly(cotton_runs):
 
 def test_cotton_settles_on_the_sphere_as_it_does_explicitly(cotton_runs):
     """Both settle on the sphere and the floor, held by friction: the mean height agrees within 5 mm. (The shapes
-    themselves differ by about 40 mm RMS: where friction holds a cloth depends on its path, which backward Euler's
-    damping changes; the explicit solver's own path moves the shape by 7 mm RMS between 209 and 600 substeps a
-    frame. ``test_settled_shape_without_friction`` compares shapes where the rest state is unique.)"""
+    themselves differ by about 40 mm RMS, the issue's bound 5 mm: where friction holds a cloth depends on its path,
+    which backward Euler's damping changes; the explicit solver's own shape moves 6.9 and 10.4 mm RMS from 209 to 600
+    and 1000 substeps a frame, and at 600 substeps both ways the two are 16.3 mm apart (benchmarks/results/
+    2026-12-18-cpu-implicit-fabric/substeps.txt). ``test_settled_shape_without_friction`` compares shapes where the
+    rest state is unique.)"""
     explicit, implicit = cotton_runs["verlet"][0], cotton_runs["implicit"][0]
     assert abs(explicit.positions()[:, 1].mean() - implicit.positions()[:, 1].mean()) < 5e-3
     assert np.abs(implicit.velocities()).max() < np.abs(explicit.velocities()).max() + 0.05
