@@ -275,10 +275,10 @@ def pair_slip(idx: wp.vec4i, weights: wp.vec4, u: wp.array[wp.vec3]):
 
 
 @wp.func
-def self_contact_blocks(sc: SelfContacts, params: Params, x: wp.array[wp.vec3], u_n: wp.array[wp.vec3], dt: float,
+def self_contact_blocks(sc: SelfContacts, params: Params, x: wp.array[wp.vec3], u: wp.array[wp.vec3], dt: float,
                         i: int):  # fmt: skip
     """The penalty ``k/2 (h - d)^2`` of every listed pair of vertex ``i`` closer than its thickness ``h`` and its
-    friction (IPC's, lagged as the colliders', on the slip of the vertices' displacements ``u_n`` from the substep's
+    friction (IPC's, lagged as the colliders', on the slip of the vertices' displacements ``u`` from the substep's
     start): gradient and Hessian wrt the vertex."""
     g = wp.vec3(0.0)
     hess = wp.mat33(0.0)
@@ -295,15 +295,15 @@ def self_contact_blocks(sc: SelfContacts, params: Params, x: wp.array[wp.vec3], 
             f = kc * (h - d)
             g -= n * (f * cv)
             hess += wp.outer(n, n) * (kc * cv * cv)
-            u = pair_slip(idx, weights, u_n)
-            gf, hf = friction_block(sc.friction * f, u - n * wp.dot(u, n), n, eps)
+            slip = pair_slip(idx, weights, u)
+            gf, hf = friction_block(sc.friction * f, slip - n * wp.dot(slip, n), n, eps)
             g += gf * cv
             hess += hf * (cv * cv)
     return g, hess
 
 
 @wp.func
-def pair_change(sc: SelfContacts, params: Params, x: wp.array[wp.vec3], u_n: wp.array[wp.vec3], dt: float,
+def pair_change(sc: SelfContacts, params: Params, x: wp.array[wp.vec3], u: wp.array[wp.vec3], dt: float,
                 idx: wp.vec4i, is_vt: int, move: mat43):  # fmt: skip
     """The change of a self-contact pair's penalty and friction (normal force and normal lagged) when its members
     move by the rows of ``move`` (member ``k`` by row ``k``)."""
@@ -326,16 +326,16 @@ def pair_change(sc: SelfContacts, params: Params, x: wp.array[wp.vec3], u_n: wp.
     if d0 < h and wp.length_sq(n) > 0.0:
         mu_lambda = sc.friction * kc * (h - d0)
         eps = FRICTION_VELOCITY * dt
-        u = pair_slip(idx, weights, u_n)
+        slip = pair_slip(idx, weights, u)
         du = m0 * weights[0] + m1 * weights[1] + m2 * weights[2] + m3 * weights[3]
-        t0 = u - n * wp.dot(u, n)
+        t0 = slip - n * wp.dot(slip, n)
         t1 = t0 + du - n * wp.dot(du, n)
         change += friction_potential(mu_lambda, wp.length(t1), eps) - friction_potential(mu_lambda, wp.length(t0), eps)
     return change
 
 
 @wp.func
-def self_contact_change(sc: SelfContacts, params: Params, x: wp.array[wp.vec3], u_n: wp.array[wp.vec3], dt: float,
+def self_contact_change(sc: SelfContacts, params: Params, x: wp.array[wp.vec3], u: wp.array[wp.vec3], dt: float,
                         i: int, step: wp.vec3):  # fmt: skip
     """The change of the terms of :func:`self_contact_blocks` when vertex ``i`` moves by ``step``."""
     change = float(0.0)  # noqa: UP018 - a Warp variable the loop changes, not a constant
@@ -345,5 +345,5 @@ def self_contact_change(sc: SelfContacts, params: Params, x: wp.array[wp.vec3], 
         if which >= 0:
             move = mat43(0.0)  # only member ``which`` (vertex i) moves
             move[which] = step
-            change += pair_change(sc, params, x, u_n, dt, idx, is_vt, move)
+            change += pair_change(sc, params, x, u, dt, idx, is_vt, move)
     return change

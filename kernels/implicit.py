@@ -18,7 +18,7 @@ is positive definite (``m / h^2`` at least). Every ``SWEEPS_PER_ITERATION`` swee
 
 Each batch copy iterates until its **residual** is below the tolerance: the largest remaining local Newton step of
 the iteration, ``|H_ii^-1 grad_i|`` (as far as the contacts let the vertex go), over the largest motion of a vertex
-in the step, ``|x_i - x_n,i|``, both per vertex rest spacing (the motion counted as at least ``MOTION_FLOOR``), with
+in the step, ``|u_i|``, both per vertex rest spacing (the motion counted as at least ``MOTION_FLOOR``), with
 every limited edge within its bound. Relative to the motion: an error that is a fixed fraction of the spacing keeps
 a resting stiff cloth creeping (each truncated step keeps part of the last step's velocity), one that is a fraction
 of the motion lets it come to rest. Copies stop independently (a copy's result never depends on another's) and

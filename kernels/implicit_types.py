@@ -37,7 +37,7 @@ class Solve:
     residual: wp.array[float]
     """Largest relative local correction of the current sweep, per world."""
     motion: wp.array[float]
-    """Largest motion of a vertex in this step so far, ``|x - x_n|`` over its spacing, per world."""
+    """Largest motion of a vertex in this step so far, ``|u|`` (``x - x_n``) over its spacing, per world."""
     violation: wp.array[float]
     """Largest stretch past a bound of the current sweep, relative to the bound, per world."""
     active: wp.array[int]
@@ -106,7 +106,9 @@ class Substep:
     The target and the motion are displacements from ``x_n``, not positions: a short substep moves a vertex less
     than float32 resolves at its coordinates (gravity's ``g h^2`` at 600 substeps of a 60 fps frame is 7.6 nm, a
     sixteenth of the resolution at 1 m), so a target or a velocity taken as a difference of positions loses it, and
-    the cloth stood still. ``x`` is kept beside ``u`` (``x = x_n + u`` rounded) for the terms of positions."""
+    the cloth stood still. ``x`` is kept beside ``u`` for the terms of positions, each step added to both: ``x`` can
+    trail ``x_n + u`` by the steps float32 does not resolve at its coordinates (at 1000 substeps of a 60 fps frame,
+    about a step's gravity, ``g h`` a second of fall), which ``u`` and the velocity it gives keep."""
 
     x_n: wp.array[wp.vec3]
     dq_n: wp.array[wp.vec3]
