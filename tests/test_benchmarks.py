@@ -114,7 +114,7 @@ def test_cusick_imperfection_is_zero_on_the_clamp_and_its_amplitude_at_the_edge(
 
 
 def test_cusick_mean_difference_pairs_the_same_specimens():
-    from benchmarks.cusick import mean_difference
+    from benchmarks.cusick_report import mean_difference
 
     explicit, implicit = {0: 40.0, 1: 50.0, 2: 60.0}, {0: 45.0, 1: 53.0, 2: 67.0}
     d, se, paired = mean_difference(explicit, implicit)  # differences 5, 3, 7: mean 5, SD 2
