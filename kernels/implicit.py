@@ -164,7 +164,6 @@ def vbd_vertex(m: Sweeps, c: ControlIn, s: Substep, world: int, local: int):
     """One block-Newton step of vertex ``local`` of ``world`` with a backtracking line search on its energy, written
     into the iterate; the Newton step's size over the vertex's spacing goes into the world's residual. (Inlined, as
     every function on the path that takes the structs: Warp copies a struct passed to an out-of-line function.)"""
-    x_n = s.x_n
     x = s.x
     if m.solve.active[world] == 0:
         return 0
@@ -191,7 +190,7 @@ def vbd_vertex(m: Sweeps, c: ControlIn, s: Substep, world: int, local: int):
     tries = int(0)  # noqa: UP018
     while moved == 0 and tries < LINE_SEARCH_STEPS:
         tries += 1
-        step = feasible_step(c.colliders, m.sc, c.params, x_n, world, i, s.alpha, touching, xi, newton * t)
+        step = feasible_step(c.colliders, m.sc, c.params, world, i, s.alpha, touching, xi, newton * t)
         slope = wp.dot(g, step)
         if slope < 0.0:
             change = wp.dot(g_q, step) + 0.5 * h_q * wp.dot(step, step)
@@ -205,15 +204,15 @@ def vbd_vertex(m: Sweeps, c: ControlIn, s: Substep, world: int, local: int):
         s.u[i] = s.u[i] + step
         # The residual: the full Newton step as far as the contacts and the bounds let the vertex go (a vertex held at
         # its bound has converged when its step points past it).
-        full = feasible_step(c.colliders, m.sc, c.params, x_n, world, i, s.alpha, touching, xi, newton)
+        full = feasible_step(c.colliders, m.sc, c.params, world, i, s.alpha, touching, xi, newton)
         wp.atomic_max(m.solve.residual, world, wp.length(full) / m.solve.spacing[local])
     wp.atomic_max(m.solve.motion, world, wp.length(s.u[i]) / m.solve.spacing[local])
     return 0
 
 
 @wp.func(inline=True)
-def feasible_step(colliders: Colliders, sc: SelfContacts, params: Params, x_n: wp.array[wp.vec3], world: int, i: int,
-                  alpha: float, touching: int, xi: wp.vec3, step: wp.vec3):  # fmt: skip
+def feasible_step(colliders: Colliders, sc: SelfContacts, params: Params, world: int, i: int, alpha: float,
+                  touching: int, xi: wp.vec3, step: wp.vec3):  # fmt: skip
     """``step`` of vertex ``i`` from ``xi`` as it may be taken: into a contact band from outside only half way in (the
     free vertex's model overshoots), and within its self-contact bounds."""
     if collider_count(colliders, world) > 0 and touching == 0:
