@@ -309,9 +309,9 @@ def test_a_mesh_cloth_falls_freely():
 
 
 def test_short_substeps_keep_their_motion():
-    """A substep's motion below float32's resolution of the cloth's coordinates is not lost: cotton at 2 m in free
-    fall at 1000 substeps a frame (gravity's ``g h^2`` is 2.7 nm a substep, a ninetieth of the resolution at 2 m)
-    falls in 0.1 s what backward Euler's N steps give, ``g t^2 / 2 (1 + 1/N)``, within 0.2%, as at 4 substeps
+    """A substep's motion below float32's resolution of the cloth's coordinates is kept in its velocity: cotton at 2 m
+    in free fall at 1000 substeps a frame (gravity's ``g h^2`` is 2.7 nm a substep, a ninetieth of the resolution at
+    2 m) falls in 0.1 s what backward Euler's N steps give, ``g t^2 / 2 (1 + 1/N)``, within 0.2%, as at 4 substeps
     (measured: 4e-6 and 3.7e-4 short; at 1000 substeps the positions trail the displacements by about a step's
     gravity, ``1 - 1/N`` for ``1 + 1/N``, since a sweep's sub-ulp step is kept in the displacement, not in the
     position); with the target and the motion taken as differences of positions it stood still (0.0 m)."""
