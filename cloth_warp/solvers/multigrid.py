@@ -117,7 +117,12 @@ class Multigrid:
             _slots(bending[0], bending[1], n0) if bending is not None else one_i, dtype=int, device=d
         )
         h.limit_slot = wp.array(_slots(*limit_rows, n0) if limit_rows is not None else one_i, dtype=int, device=d)
-        self._set_schedule(schedule(sizes, self.colors, False, model.particles_per_world, h.cloths))
+        # A cloth held by nothing is soft in translation, the one mode the coarsest grid's sweeps leave (a pinned
+        # cloth's translation stretches its pins' springs, which the sweeps see): its best shift is solved there.
+        held = bool((model.default_inv_mass[: model.particles_per_world] == 0.0).any() or model.handles)
+        self.shift = not held
+        """Whether the coarsest level's correction takes its best uniform shift (a world with no pinned particle)."""
+        self._set_schedule(schedule(sizes, self.colors, False, model.particles_per_world, h.cloths, shift=self.shift))
 
     def _set_schedule(self, rows: list):
         """The correction's stages, as the launches run them (``self.schedule``) and in ``h.schedule`` for the CPU

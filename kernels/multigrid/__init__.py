@@ -66,7 +66,7 @@ def _fine_kernel(stage, name: str):
     return wp.kernel(launch, name=name)
 
 
-_LEVEL_NAMES = ("coarsen_level", "restrict_level", "smooth_color", "prolong_level")
+_LEVEL_NAMES = ("coarsen_level", "restrict_level", "smooth_color", "prolong_level", "translate_level")
 _FINE_NAMES = (
     "prepare_fine",
     "translate_fine",

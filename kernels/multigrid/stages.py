@@ -16,12 +16,12 @@ from cloth_warp.kernels.params import Params
 from .assemble import coarsen_node, prepare_vertex, translation_cloth, translation_vertex
 from .correction import accept_first, accept_world, apply_vertex, change_rest_vertex, change_vertex, propose_vertex
 from .hierarchy import COARSEST_SWEEPS, Hierarchy
-from .vcycle import prolong_node, restrict_node, smooth_node
+from .vcycle import prolong_node, restrict_node, smooth_node, translate_level
 
 # Functions only (see hierarchy.py).
 wp.set_module_options({"enable_backward": False, "max_unroll": 1})
 
-LEVEL_STAGES = (coarsen_node, restrict_node, smooth_node, prolong_node)
+LEVEL_STAGES = (coarsen_node, restrict_node, smooth_node, prolong_node, translate_level)
 FINE_STAGES = (
     prepare_vertex,
     translation_vertex,
@@ -33,7 +33,7 @@ FINE_STAGES = (
     accept_world,
     apply_vertex,
 )
-COARSEN, RESTRICT, SMOOTH, PROLONG = range(len(LEVEL_STAGES))
+COARSEN, RESTRICT, SMOOTH, PROLONG, TRANSLATE_LEVEL = range(len(LEVEL_STAGES))
 """The level stages' numbers in a schedule's rows."""
 FINE = len(LEVEL_STAGES)
 """The first fine stage's number (fine stage ``k`` is ``FINE + k``)."""
@@ -42,16 +42,17 @@ PREPARE, TRANSLATE, TRANSLATE_CLOTHS, PROPOSE, CHANGE, ACCEPT_FIRST, CHANGE_REST
 )
 
 
-def schedule(sizes, colors, translation: bool, particles_per_world: int, cloths: int) -> list:
+def schedule(sizes, colors, translation: bool, particles_per_world: int, cloths: int, shift: bool = False) -> list:
     """The stages of one correction in order, ``(stage, level, start, count)`` a row: ``count`` items of each world
     (``start``: a colour's first entry in ``color_node``, for ``SMOOTH``).
 
     With a grid (``sizes``: each level's ``(n0, n1)``; ``colors``: each level's colours' ``(start, count)``): the fine
     system, every coarse level's (where its world assembles), the residual restricted down with a forward smoothing
-    on each level, ``COARSEST_SWEEPS`` on the coarsest, the correction prolonged up with a backward smoothing; with
-    ``translation``, each cloth's translation. Then the line search: each vertex's share, the energy's change for
-    the whole correction, whether it is taken, the smaller fractions' changes where it is not, the fraction
-    accepted, added to the iterate."""
+    on each level, ``COARSEST_SWEEPS`` on the coarsest (with ``shift``, a world of unpinned cloths, between its best
+    uniform shifts before and after them: ``vcycle.translate_level``), the correction prolonged up with a backward
+    smoothing; with ``translation``, each cloth's translation. Then the line search: each vertex's share, the
+    energy's change for the whole correction, whether it is taken, the smaller fractions' changes where it is not,
+    the fraction accepted, added to the iterate."""
     rows = []
 
     def smooth(l: int, backward: bool):
@@ -71,8 +72,11 @@ def schedule(sizes, colors, translation: bool, particles_per_world: int, cloths:
             rows.append((RESTRICT, l, 0, nodes[l]))
             if l < top:
                 smooth(l, backward=False)
+        shifts = [(TRANSLATE_LEVEL, top, 0, 1)] if shift else []
+        rows += shifts
         for k in range(COARSEST_SWEEPS):
             smooth(top, backward=k % 2 == 1)
+        rows += shifts
         for l in range(top - 1, 0, -1):
             rows.append((PROLONG, l, 0, nodes[l]))
             smooth(l, backward=True)

@@ -3,14 +3,14 @@ correction prolonged up (``P``). Level 0's correction is not solved for (the swe
 is level 1's ``e``, which ``correction.propose_vertex`` interpolates to the vertices.
 
 Stages (``stages.py``), each over a level's nodes: ``restrict_node``, ``smooth_node`` (over one colour's),
-``prolong_node``.
+``prolong_node``; and ``translate_level``, once a world on the coarsest level.
 """
 
 import warp as wp
 from cloth_warp.kernels.implicit_types import Solve
 from cloth_warp.kernels.params import Params
 
-from .hierarchy import CENTRE, Hierarchy, fine_weight, fine_window, interpolated, node_index
+from .hierarchy import CENTRE, Hierarchy, fine_weight, fine_window, interpolated, level_nodes, node_index
 
 # Functions only (see hierarchy.py).
 wp.set_module_options({"enable_backward": False, "max_unroll": 1})
@@ -37,6 +37,48 @@ def stencil_product(h: Hierarchy, l: int, world: int, local: int, skip_centre: i
                 if bi >= 0 and bi < n0 and (s != CENTRE or skip_centre == 0):
                     out += h.a[row, s] * h.e[base + bj * n0 + bi]
     return out
+
+
+@wp.func(inline=True)
+def stencil_sum(h: Hierarchy, l: int, world: int, local: int):
+    """The sum of node ``local``'s stencil blocks (its row of ``A`` times a uniform shift)."""
+    n0 = h.n0[l]
+    n1 = h.n1[l]
+    i = local % n0
+    j = local // n0
+    row = node_index(h, l, world, local)
+    out = wp.mat33(0.0)
+    for dj in range(5):
+        bj = j + dj - 2
+        if bj >= 0 and bj < n1:
+            for di in range(5):
+                bi = i + di - 2
+                if bi >= 0 and bi < n0:
+                    out += h.a[row, dj * 5 + di]
+    return out
+
+
+@wp.func(inline=True)
+def translate_level(h: Hierarchy, params: Params, solve: Solve, l: int, start: int, world: int, item: int):
+    """The best uniform shift of level ``l``'s correction (``h.e``), added to it: ``t`` minimising the level's
+    quadratic model along ``e + t 1``, ``(1^T A 1) t = 1^T (r - A e)``; one thread a world, over the level's nodes
+    in order. On the coarsest level of a world with no pinned particle, where the translation is soft (only inertia
+    and friction resist it) and a few Gauss-Seidel sweeps against the stiff springs leave most of it: without it a
+    grid cloth sliding down an incline slid a seventh as far as Coulomb's law has it."""
+    if solve.active[world] == 0:
+        return 0
+    block = wp.mat33(0.0)
+    rhs = wp.vec3(0.0)
+    for local in range(level_nodes(h, l)):
+        row = node_index(h, l, world, local)
+        rhs += h.r[row] - stencil_product(h, l, world, local, 0)
+        block += stencil_sum(h, l, world, local)
+    if wp.abs(wp.determinant(block)) > 1.0e-30:
+        t = wp.inverse(block) * rhs
+        for local in range(level_nodes(h, l)):
+            row = node_index(h, l, world, local)
+            h.e[row] = h.e[row] + t
+    return 0
 
 
 @wp.func(inline=True)

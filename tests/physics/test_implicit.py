@@ -242,43 +242,55 @@ def test_stiff_cloth_rests_without_jitter_or_energy_growth():
     assert sim.substeps == 1
 
 
-def _incline(integrator, degrees, mu=0.5, seconds=1.0):
-    """A small sheet laid on a plane tilted by ``degrees`` about z (Coulomb friction ``mu``): how far its centre slid
-    down the slope in ``seconds`` [m]."""
+def _incline(integrator, degrees, mu=0.5, seconds=1.0, kind="mesh"):
+    """A small sheet on a plane tilted by ``degrees`` about z (Coulomb friction ``mu``): how far its centre slid down
+    the slope in ``seconds`` [m]. ``kind="mesh"``: a triangle mesh laid on the tilted plane; ``"grid"``: a grid cloth
+    on a level plane, gravity tilted by ``degrees`` instead (the same incline; a grid cloth lies along the axes)."""
     t = np.radians(degrees)
-    normal = (-np.sin(t), np.cos(t), 0.0)
-    down = np.array([-np.cos(t), -np.sin(t), 0.0])  # down the slope
     thickness = 0.005
-    centre = np.array(normal) * (thickness + 1e-4)
-    # The sheet in the plane: spanned by the slope's direction and z.
     n = 6
-    u, w = np.meshgrid(np.linspace(-0.1, 0.1, n), np.linspace(-0.1, 0.1, n))
-    vertices = centre + u.reshape(-1, 1) * (-down) + w.reshape(-1, 1) * np.array([0.0, 0.0, 1.0])
-    faces = []
-    for j in range(n - 1):
-        for i in range(n - 1):
-            a = j * n + i
-            faces += [[a, a + 1, a + n + 1], [a, a + n + 1, a + n]]
-    cloth = Cloth(name="patch", vertices=vertices, faces=np.array(faces), material="cotton", thickness=thickness)
+    if kind == "grid":
+        normal, down = (0.0, 1.0, 0.0), np.array([1.0, 0.0, 0.0])
+        gravity = (9.8 * np.sin(t), -9.8 * np.cos(t), 0.0)
+        cloth = Cloth(name="patch", resolution=(n, n), size=(0.2, 0.2), center=(0.0, thickness + 1e-4, 0.0),
+                      orientation="xz", material="cotton", thickness=thickness)  # fmt: skip
+    else:
+        normal = (-np.sin(t), np.cos(t), 0.0)
+        down = np.array([-np.cos(t), -np.sin(t), 0.0])  # down the slope
+        gravity = (0.0, -9.8, 0.0)
+        centre = np.array(normal) * (thickness + 1e-4)
+        # The sheet in the plane: spanned by the slope's direction and z.
+        u, w = np.meshgrid(np.linspace(-0.1, 0.1, n), np.linspace(-0.1, 0.1, n))
+        vertices = centre + u.reshape(-1, 1) * (-down) + w.reshape(-1, 1) * np.array([0.0, 0.0, 1.0])
+        faces = []
+        for j in range(n - 1):
+            for i in range(n - 1):
+                a = j * n + i
+                faces += [[a, a + 1, a + n + 1], [a, a + n + 1, a + n]]
+        cloth = Cloth(name="patch", vertices=vertices, faces=np.array(faces), material="cotton", thickness=thickness)
     scene = Scene(
-        simulation=Simulation(fps=60.0, integrator=integrator),
+        simulation=Simulation(fps=60.0, integrator=integrator, gravity=gravity),
         cloths=[cloth],
         planes=[Plane(point=(0.0, 0.0, 0.0), normal=normal, friction=mu)],
     )
     sim = Simulator.from_scene(scene, device="cpu")
+    assert (sim.model.grid is not None) == (kind == "grid")
     start = sim.positions(copy=True).mean(0)
     sim.step(round(60 * seconds))
     return float(np.dot(sim.positions().mean(0) - start, down))
 
 
+@pytest.mark.parametrize("kind", ["mesh", "grid"])
 @pytest.mark.parametrize("integrator", ["verlet", "implicit"])
-def test_friction_holds_below_the_friction_angle_and_lets_go_above(integrator):
+def test_friction_holds_below_the_friction_angle_and_lets_go_above(integrator, kind):
     """A patch of cotton on an incline with mu 0.5 (friction angle 26.6 degrees): at 20 degrees it stays (under
     2 mm in a second: the implicit integrator's friction is IPC's, which lets a static contact creep at most 1 mm/s);
-    at 35 degrees it slides as Coulomb friction has it, ``g (sin t - mu cos t) t^2 / 2`` = 0.42 m in a second, within
-    15% (the patch's own drag-free slide; the start settles onto the plane)."""
-    assert abs(_incline(integrator, 20.0)) < 2e-3
-    slid = _incline(integrator, 35.0)
+    at 35 degrees it slides as Coulomb friction has it, ``g (sin t - mu cos t) t^2 / 2`` = 0.80 m in a second, within
+    15% (the patch's own drag-free slide; the start settles onto the plane). A mesh patch and a grid one: the grid's
+    multigrid correction solves a free cloth's translation on its coarsest grid (without it the implicit grid patch
+    slid 0.12 m)."""
+    assert abs(_incline(integrator, 20.0, kind=kind)) < 2e-3
+    slid = _incline(integrator, 35.0, kind=kind)
     t = np.radians(35.0)
     expected = 0.5 * 9.8 * (np.sin(t) - 0.5 * np.cos(t))
     assert slid == pytest.approx(expected, rel=0.15), (slid, expected)
