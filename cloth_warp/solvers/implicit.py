@@ -9,13 +9,13 @@ OGC) and, for cloths with ``max_strain``, the strain bounds (augmented Lagrangia
 energy every sweep lowers, not corrections after it. Each substep sweeps Gauss-Seidel over vertex colours (a grid's
 vertices in 9 colours by ``(i mod 3, j mod 3)``, which share no spring and no bending stencil; other topologies
 coloured greedily), each vertex one 3x3 Newton step with a line search on its energy; every two sweeps a coarse
-correction (a Galerkin multigrid V-cycle on a grid, one translation per cloth otherwise) takes out the smooth
-error the sweeps leave. It iterates until the residual (the largest remaining local Newton step over the step's
-largest motion, both per vertex rest spacing) is below ``tolerance`` in every copy, at most ``iterations`` sweeps;
-``convergence()`` reports the sweeps used and the residuals reached, and steps that stopped at the cap are counted
-and warned about. Backward Euler damps: a mode of frequency ``w`` loses energy by a factor ``1 / (1 + (w h)^2)`` a
-step, so fine, fast modes are damped away and a swinging cloth slows down more than with the explicit solver at
-small steps.
+correction (a Galerkin multigrid V-cycle on a grid cloth, or on a grid laid over a mesh cloth's flat rest shape; one
+translation per cloth otherwise) takes out the smooth error the sweeps leave. It iterates until the residual (the
+largest remaining local Newton step over the step's largest motion, both per vertex rest spacing) is below ``tolerance``
+in every copy, at most ``iterations`` sweeps; ``convergence()`` reports the sweeps used and the residuals reached, and
+steps that stopped at the cap are counted and warned about. Backward Euler damps: a mode of frequency ``w`` loses energy
+by a factor ``1 / (1 + (w h)^2)`` a step, so fine, fast modes are damped away and a swinging cloth slows down more than
+with the explicit solver at small steps.
 """
 
 from __future__ import annotations

@@ -1,7 +1,9 @@
-"""The multigrid hierarchy of a grid cloth (kernels and the method in ``kernels/multigrid/``): grids of half the
-resolution down to ``COARSEST`` nodes a side, the bilinear interpolation between them, their colours, the
-correction's list of stages, and its launches, a kernel a stage (the CPU device runs the same list in one thread,
-``kernels/multigrid/stages.correction_serial``)."""
+"""The multigrid hierarchy of a grid cloth, or of a mesh cloth with a flat rest shape (kernels and the method in
+``kernels/multigrid/``): grids of half the resolution down to ``COARSEST`` nodes a side (a mesh's first grid laid
+over its rest shape at twice its median edge, ``mesh_layout``), the bilinear interpolation between them, their
+colours, the correction's list of stages, and its launches, a kernel a stage (the CPU device runs the same list in
+one thread, ``kernels/multigrid/stages.correction_serial``). Any other world (several cloths, a curved rest shape)
+takes each cloth's translation."""
 
 from __future__ import annotations
 
@@ -50,6 +52,105 @@ def grid_shape(model) -> tuple[int, int] | None:
     return (n0, n1) if n0 * n1 == model.particles_per_world else None
 
 
+PLANAR = 0.1
+"""A mesh cloth's rest shape counts as flat when no vertex lies further from its plane than this share of its median
+edge (a garment panel's pattern is flat; a curved rest shape keeps the translation)."""
+
+
+def mesh_layout(model, rows: list) -> dict | None:
+    """The grid laid over a world's one mesh cloth's flat rest shape, as level 1 of its hierarchy, or None (not one
+    mesh cloth, its rest shape not flat, or a vertex with more neighbours than the stencil has slots).
+
+    ``rows``: the compressed rows ``(offsets, neighbor)`` of every coupling (springs, bending, limited edges). The
+    grid's spacing is twice the median edge and at least the longest coupling's rest length, so the nodes of any two
+    coupled vertices are within two of each other (the stencil's reach): checked, the spacing grown until it holds.
+    Returns the grid's ``size`` (n0, n1) and where it lies (node ``(i, j)`` at ``centre + (origin + spacing (i, j))
+    axes``), each vertex's four ``nodes`` and ``weights``, each node's vertices (``fine_start``, ``fine``,
+    ``fine_weight``), each vertex's neighbours in its stencil's slots (``slot_vertex``) and the slot of every entry
+    of ``rows`` (``slots``)."""
+    if len(model.cloths) != 1 or model.cloths[0].resolution is not None or model.particles_per_world < 4:
+        return None
+    n = model.particles_per_world
+    rest = np.asarray(model.initial_q[:n], np.float64)
+    if len(model.springs_local) == 0:
+        return None
+    edge = float(np.median(model.rest_length_local))
+    centre = rest.mean(axis=0)
+    _u, _s, axes = np.linalg.svd(rest - centre, full_matrices=False)
+    if np.abs((rest - centre) @ axes[2]).max() > PLANAR * edge:
+        return None
+    stencil = _stencil_slots(n, rows)
+    if stencil is None:
+        return None
+    uv = (rest - centre) @ axes[:2].T
+    return {"centre": centre, "axes": axes[:2], **_grid_over(uv, stencil.pop("coupled"), edge), **stencil}
+
+
+def _stencil_slots(n: int, rows: list) -> dict | None:
+    """Each vertex's distinct neighbours over every coupling in its stencil row's slots (itself in the centre):
+    ``slot_vertex``, the slot of every entry of ``rows`` (``slots``) and the coupled pairs (``coupled``); None when a
+    vertex has more neighbours than the stencil has slots."""
+    neighbours = [set() for _ in range(n)]
+    for offsets, neighbor in rows:
+        for i in range(n):
+            neighbours[i].update(int(j) for j in neighbor[offsets[i] : offsets[i + 1]] if j != i)
+    if max(len(s) for s in neighbours) > SLOTS - 1:
+        return None
+    free_slots = [k for k in range(SLOTS) if k != SLOTS // 2]
+    slot_vertex = np.full((n, SLOTS), -1, np.int32)
+    slot_vertex[:, SLOTS // 2] = np.arange(n)
+    slot_of = []
+    for i, near in enumerate(neighbours):
+        order = sorted(near)
+        slot_vertex[i, free_slots[: len(order)]] = order
+        slot_of.append({j: free_slots[k] for k, j in enumerate(order)} | {i: SLOTS // 2})
+    slots = []
+    for offsets, neighbor in rows:
+        row_of = np.repeat(np.arange(n), np.diff(offsets))
+        slots.append(np.array([slot_of[i][int(j)] for i, j in zip(row_of, neighbor, strict=True)], np.int32))
+    coupled = np.array([(i, j) for i in range(n) for j in neighbours[i]], np.int64).reshape(-1, 2)
+    return {"slot_vertex": slot_vertex, "slots": slots, "coupled": coupled}
+
+
+def _grid_over(uv: np.ndarray, coupled: np.ndarray, edge: float) -> dict:
+    """The grid over the rest shape's plane coordinates ``uv``: its ``size``, ``origin`` and ``spacing``, each
+    vertex's four ``nodes`` and bilinear ``weights``, and each node's vertices (``fine_start``, ``fine``,
+    ``fine_weight``, in the vertices' order: the gathers' order, deterministic)."""
+    n = len(uv)
+    spacing = max(2.0 * edge, float(np.linalg.norm(uv[coupled[:, 0]] - uv[coupled[:, 1]], axis=1).max()))
+    low = uv.min(axis=0)
+    while True:
+        size = np.floor((uv.max(axis=0) - low) / spacing).astype(np.int64) + 2
+        t = (uv - low) / spacing
+        cell = np.minimum(np.floor(t).astype(np.int64), size - 2)
+        f = t - cell
+        # Coupled vertices in neighbouring cells at most: each one's nodes then within two of the other's.
+        if np.abs(cell[coupled[:, 0]] - cell[coupled[:, 1]]).max() <= 1:
+            break
+        spacing *= 1.1
+    n0 = int(size[0])
+    corner = cell[:, 1] * n0 + cell[:, 0]
+    nodes = np.stack([corner, corner + 1, corner + n0, corner + n0 + 1], axis=1).astype(np.int32)
+    weights = np.stack(
+        [(1 - f[:, 0]) * (1 - f[:, 1]), f[:, 0] * (1 - f[:, 1]), (1 - f[:, 0]) * f[:, 1], f[:, 0] * f[:, 1]], axis=1
+    ).astype(np.float32)
+    flat_node, flat_vertex, flat_weight = nodes.ravel(), np.repeat(np.arange(n), 4), weights.ravel()
+    keep = flat_weight > 0.0
+    order = np.lexsort((flat_vertex[keep], flat_node[keep]))
+    count = int(size[0] * size[1])
+    fine_start = np.concatenate([[0], np.cumsum(np.bincount(flat_node[keep][order], minlength=count))])
+    return {
+        "size": (int(size[0]), int(size[1])),
+        "origin": low,
+        "spacing": spacing,
+        "nodes": nodes,
+        "weights": weights,
+        "fine_start": fine_start.astype(np.int32),
+        "fine": flat_vertex[keep][order].astype(np.int32),
+        "fine_weight": flat_weight[keep][order].astype(np.float32),
+    }
+
+
 def _slots(offsets: np.ndarray, neighbor: np.ndarray, n0: int) -> np.ndarray:
     """The stencil slot of each entry of compressed rows over a grid's vertices (``-1`` outside the stencil)."""
     rows = np.repeat(np.arange(len(offsets) - 1), np.diff(offsets))
@@ -75,17 +176,30 @@ class Multigrid:
         self.worlds = worlds = model.world_count
         shape = grid_shape(model)
         sizes = []
+        rows = [adjacency_rows]
+        if model.bending is not None:
+            rows.append(model.bending[:2])
+        if limit_rows is not None:
+            rows.append(limit_rows)
+        layout = mesh_layout(model, rows) if enabled and shape is None else None
         if enabled and shape is not None and min(shape) > COARSEST:
             sizes.append(shape)
-            while min(sizes[-1]) > COARSEST:
-                n0, n1 = sizes[-1]
-                sizes.append((len(coarse_points(n0)), len(coarse_points(n1))))
+        elif layout is not None and min(layout["size"]) >= 2:
+            sizes += [(model.particles_per_world, 1), layout["size"]]
+        else:
+            layout = None
+        while sizes and min(sizes[-1]) > COARSEST:
+            n0, n1 = sizes[-1]
+            sizes.append((len(coarse_points(n0)), len(coarse_points(n1))))
         self.sizes = sizes
+        self.mesh = layout is not None
+        """Whether level 0 is a mesh cloth's vertices under a grid laid over its flat rest shape."""
         h = self.hierarchy = Hierarchy()
         h.levels = len(sizes)
         one_i = np.zeros(1, np.int32)
         h.translation = 0
         h.cloths = max(len(model.cloths), 1)
+        _mesh_arrays(h, layout, d)
         if not sizes:
             # No grid hierarchy: the correction is each cloth's translation (if enabled), on level 0 only.
             _translation_only(h, model, enabled)
@@ -101,7 +215,7 @@ class Multigrid:
         h.n0 = wp.array([a for a, _ in sizes], dtype=int, device=d)
         h.n1 = wp.array([b for _, b in sizes], dtype=int, device=d)
         h.start = wp.array(start.astype(np.int32), dtype=int, device=d)
-        _interpolations(h, sizes, d)
+        _interpolations(h, sizes, d, first=2 if layout is not None else 1)
         self.colors = _colours(h, sizes, d)
         """Per level, each colour's (start, count) in ``color_node``."""
         h.a = wp.zeros((total, SLOTS), dtype=wp.mat33, device=d)
@@ -111,12 +225,11 @@ class Multigrid:
         h.change = wp.zeros((worlds, multigrid.STEPS + 1), dtype=wp.int64, device=d)
         h.accepted = wp.zeros(worlds, dtype=float, device=d)
         n0 = sizes[0][0]
-        h.spring_slot = wp.array(_slots(*adjacency_rows, n0), dtype=int, device=d)
+        slots = layout["slots"] if layout is not None else [_slots(*r, n0) for r in rows]
+        h.spring_slot = wp.array(slots[0], dtype=int, device=d)
         bending = model.bending
-        h.bend_slot = wp.array(
-            _slots(bending[0], bending[1], n0) if bending is not None else one_i, dtype=int, device=d
-        )
-        h.limit_slot = wp.array(_slots(*limit_rows, n0) if limit_rows is not None else one_i, dtype=int, device=d)
+        h.bend_slot = wp.array(slots[1] if bending is not None else one_i, dtype=int, device=d)
+        h.limit_slot = wp.array(slots[-1] if limit_rows is not None else one_i, dtype=int, device=d)
         # A cloth held by nothing is soft in translation, the one mode the coarsest grid's sweeps leave (a pinned
         # cloth's translation stretches its pins' springs, which the sweeps see): its best shift is solved there.
         held = bool((model.default_inv_mass[: model.particles_per_world] == 0.0).any() or model.handles)
@@ -199,13 +312,32 @@ def _translation_only(h, model, enabled: bool):
     h.t_move = wp.zeros(worlds * h.cloths, dtype=wp.vec3, device=d)
 
 
-def _interpolations(h, sizes, d):
-    """Each level's interpolation from the one above it, per grid axis (level 0 has placeholders)."""
+def _mesh_arrays(h, layout, d):
+    """A mesh cloth's maps between its vertices and the grid over them (``mesh_layout``), or placeholders."""
+    h.mesh = int(layout is not None)
+    if layout is None:
+        layout = {"slot_vertex": np.full((1, SLOTS), -1, np.int32), "nodes": np.zeros((1, 4), np.int32),
+                  "weights": np.zeros((1, 4), np.float32), "fine_start": np.zeros(2, np.int32),
+                  "fine": np.zeros(1, np.int32), "fine_weight": np.zeros(1, np.float32)}  # fmt: skip
+    h.slot_vertex = wp.array(layout["slot_vertex"], dtype=int, ndim=2, device=d)
+    h.vertex_node = wp.array(layout["nodes"], dtype=wp.vec4i, device=d)
+    h.vertex_weight = wp.array(layout["weights"], dtype=wp.vec4, device=d)
+    h.node_fine_start = wp.array(layout["fine_start"], dtype=int, device=d)
+    h.node_fine = wp.array(layout["fine"], dtype=int, device=d)
+    h.node_fine_weight = wp.array(layout["fine_weight"], dtype=float, device=d)
+
+
+def _interpolations(h, sizes, d, first: int = 1):
+    """Each level's interpolation from the one above it, per grid axis, from level ``first`` on (the levels below
+    have placeholders: level 0, and a mesh cloth's level 1, interpolated through ``mesh_layout``'s maps)."""
     one_i, one_v2i, one_v2 = np.zeros(1, np.int32), np.zeros((1, 2), np.int32), np.zeros((1, 2), np.float32)
     for axis in (0, 1):
         downs, weights, centres, map_start, centre_start = [one_v2i], [one_v2], [one_i], [0], [0]
         at_map, at_centre = 1, 1  # level 0 has no maps: its entries are placeholders
-        for l in range(1, len(sizes)):
+        for _level in range(1, first):
+            map_start.append(0)
+            centre_start.append(0)
+        for l in range(first, len(sizes)):
             down, weight, centre = interpolation(sizes[l - 1][axis])
             map_start.append(at_map)
             centre_start.append(at_centre)

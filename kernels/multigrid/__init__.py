@@ -8,11 +8,14 @@ smooth error is left. The correction solves for the smooth part on coarser grids
 the multigrid cloth solvers of Tamstorf et al. 2015 and Wang et al. 2018): the substep's energy is linearised at
 the current iterate into per-vertex 3x3 blocks on the grid's stencil (the springs' PSD blocks, the bending operator,
 inertia, the contacts' penalty and friction blocks, the strain bounds' active blocks; pinned vertices eliminated),
-restricted by bilinear interpolation ``P`` to grids of half the resolution, ``A_c = P^T A P`` (Galerkin), down to a
-few nodes a side; one V-cycle (block Gauss-Seidel in 9 colours, forward then backward) solves ``A e = -grad`` for
-the correction, which is prolonged and added, each vertex's share at most ``MAX_CORRECTION`` of its spacing (the
-linear model stops being one beyond that). The next sweep smooths what the correction left. A world without a grid
-takes each cloth's best translation instead (the coarsest level of any hierarchy).
+restricted by bilinear interpolation ``P`` to grids of half the resolution, ``A_c = P^T A P`` (Galerkin), down to a few
+nodes a side (a mesh cloth with a flat rest shape: a grid laid over it at twice its median edge, each vertex
+interpolated bilinearly from it, ``A_1 = P^T A P`` gathered from the mesh's rows); one V-cycle (block Gauss-Seidel in 9
+colours, forward then backward) solves ``A e = -grad`` for the correction, which is prolonged and added, each vertex's
+share at most ``MAX_CORRECTION`` of its spacing (the linear model stops being one beyond that). The next sweep smooths
+what the correction left. A world without a grid takes each cloth's best translation instead (the coarsest level of any
+hierarchy), and the coarsest grid of a world with no pinned particle takes its best uniform shift before and after its
+sweeps.
 
 The parts: ``hierarchy`` (the constants, the ``Hierarchy`` struct, index and interpolation helpers), ``assemble``
 (the fine, coarse and translation systems), ``vcycle`` (smoothing, restriction, prolongation), ``correction`` (the

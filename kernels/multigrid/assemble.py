@@ -125,12 +125,28 @@ def coarsen_node(h: Hierarchy, params: Params, solve: Solve, l: int, start: int,
     0, take no part), and the inverse of its diagonal block, where its world assembles this time."""
     if solve.active[world] == 0 or not assembles(solve.sweeps, world):
         return 0
-    f = l - 1
-    nf0 = h.n0[f]
-    nf1 = h.n1[f]
     row = node_index(h, l, world, local)
     for s in range(SLOTS):
         h.a[row, s] = wp.mat33(0.0)
+    if h.mesh != 0 and l == 1:
+        coarsen_mesh_node(h, params, world, local, row)
+    else:
+        coarsen_grid_node(h, params, l, world, local, row)
+    d = h.a[row, CENTRE]
+    if wp.abs(wp.determinant(d)) > 1.0e-30:
+        h.dinv[row] = wp.inverse(d)
+    else:
+        h.dinv[row] = wp.mat33(0.0)
+    return 0
+
+
+@wp.func(inline=True)
+def coarsen_grid_node(h: Hierarchy, params: Params, l: int, world: int, local: int, row: int):
+    """Node ``local`` of level ``l``'s stencil row ``row`` from level ``l - 1``, a grid's (``P`` bilinear along each
+    of the grids' directions)."""
+    f = l - 1
+    nf0 = h.n0[f]
+    nf1 = h.n1[f]
     ci, cj, window = fine_window(h, l, local)
     base = world * params.particles_per_world
     for aj in range(window[2], window[3]):
@@ -153,11 +169,34 @@ def coarsen_node(h: Hierarchy, params: Params, solve: Solve, l: int, start: int,
                                 if wb > 0.0 and di >= -2 and di <= 2 and dj >= -2 and dj <= 2:
                                     t = slot_of(di, dj)
                                     h.a[row, t] = h.a[row, t] + block * wb
-    d = h.a[row, CENTRE]
-    if wp.abs(wp.determinant(d)) > 1.0e-30:
-        h.dinv[row] = wp.inverse(d)
-    else:
-        h.dinv[row] = wp.mat33(0.0)
+    return 0
+
+
+@wp.func(inline=True)
+def coarsen_mesh_node(h: Hierarchy, params: Params, world: int, local: int, row: int):
+    """Node ``local`` of a mesh cloth's level 1, its stencil row ``row`` from the vertices it interpolates
+    (``node_fine``) and their neighbours' nodes (``P`` bilinear from the grid over the rest shape; the host checked
+    that every coupled pair's nodes lie within the stencil)."""
+    nc0 = h.n0[1]
+    ci = local % nc0
+    cj = local // nc0
+    base = world * params.particles_per_world
+    for k in range(h.node_fine_start[local], h.node_fine_start[local + 1]):
+        a = h.node_fine[k]
+        if params.inv_mass[base + a] != 0.0:
+            wa = h.node_fine_weight[k]
+            arow = node_index(h, 0, world, a)
+            for s in range(SLOTS):
+                b = h.slot_vertex[a, s]
+                if b >= 0:
+                    block = h.a[arow, s] * wa
+                    nodes = h.vertex_node[b]
+                    weights = h.vertex_weight[b]
+                    for q in range(4):
+                        wb = weights[q]
+                        if wb > 0.0:
+                            t = slot_of(nodes[q] % nc0 - ci, nodes[q] // nc0 - cj)
+                            h.a[row, t] = h.a[row, t] + block * wb
     return 0
 
 

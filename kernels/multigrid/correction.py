@@ -30,6 +30,7 @@ from .hierarchy import (
     STEPS,
     Hierarchy,
     interpolated,
+    mesh_interpolated,
     node_index,
     step_fraction,
 )
@@ -55,6 +56,8 @@ def propose_vertex(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int
     add = wp.vec3(0.0)
     if h.translation != 0:
         add = h.t_move[world * h.cloths + h.vertex_cloth[local]]
+    elif h.mesh != 0:
+        add = mesh_interpolated(h, world, local)
     else:
         n0 = h.n0[0]
         add = interpolated(h, 1, world, local % n0, local // n0)

@@ -2,7 +2,10 @@
 them and their linear systems, flat over levels and worlds), and the index and interpolation helpers. (The stages
 read the substep's energy from the implicit solver's structs, ``Sweeps``, ``ControlIn`` and ``Substep``.)
 
-Levels are stored flat: level ``l``'s nodes of world ``w`` are ``start[l] + w * nodes(l) + j * n0[l] + i``.
+Levels are stored flat: level ``l``'s nodes of world ``w`` are ``start[l] + w * nodes(l) + j * n0[l] + i``. A mesh
+cloth's level 0 is its vertices (``n0[0]`` of them, ``n1[0] = 1``), each with its own list of neighbours in the
+stencil's slots (``slot_vertex``), and level 1 a grid laid over its flat rest shape, from which each vertex is
+interpolated bilinearly (``vertex_node``, ``vertex_weight``); the levels above are grids as for a grid cloth.
 """
 
 import warp as wp
@@ -99,6 +102,21 @@ class Hierarchy:
     """The slot of each bending row entry."""
     limit_slot: wp.array[int]
     """The slot of each limited-edge row entry."""
+    mesh: int
+    """1 where level 0 is a mesh cloth's vertices under a grid laid over its rest shape (level 1)."""
+    slot_vertex: wp.array2d[int]
+    """A mesh cloth's level 0: the vertex in each slot of a vertex's stencil row (itself in the centre; -1 for an
+    empty slot), shape (vertices, SLOTS)."""
+    vertex_node: wp.array[wp.vec4i]
+    """A mesh cloth's level 0: the four nodes of level 1 (local) that each vertex interpolates."""
+    vertex_weight: wp.array[wp.vec4]
+    """Their bilinear weights."""
+    node_fine_start: wp.array[int]
+    """A mesh cloth's level 1: node ``k``'s vertices are ``node_fine[node_fine_start[k]:node_fine_start[k + 1]]``."""
+    node_fine: wp.array[int]
+    """The vertices (local) whose interpolation each node of level 1 takes part in."""
+    node_fine_weight: wp.array[float]
+    """The node's weight in each of those interpolations."""
 
 
 @wp.func
@@ -168,6 +186,19 @@ def interpolated(h: Hierarchy, c: int, world: int, i: int, j: int):
             wb = w0[p] * w1[q]
             if wb > 0.0:
                 add += h.e[base + m1[q] * nc0 + m0[p]] * wb
+    return add
+
+
+@wp.func
+def mesh_interpolated(h: Hierarchy, world: int, local: int):
+    """Level 1's correction interpolated at vertex ``local`` of a mesh cloth (``P e``)."""
+    nodes = h.vertex_node[local]
+    weights = h.vertex_weight[local]
+    base = node_index(h, 1, world, 0)
+    add = wp.vec3(0.0)
+    for q in range(4):
+        if weights[q] > 0.0:
+            add += h.e[base + nodes[q]] * weights[q]
     return add
 
 

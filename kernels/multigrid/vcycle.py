@@ -101,9 +101,18 @@ def restrict_node(h: Hierarchy, params: Params, solve: Solve, l: int, start: int
         return 0
     f = l - 1
     nf0 = h.n0[f]
-    ci, cj, window = fine_window(h, l, local)
     base = world * params.particles_per_world
     total = wp.vec3(0.0)
+    if h.mesh != 0 and l == 1:
+        for k in range(h.node_fine_start[local], h.node_fine_start[local + 1]):
+            a_local = h.node_fine[k]
+            if params.inv_mass[base + a_local] != 0.0:
+                total += h.r[node_index(h, 0, world, a_local)] * h.node_fine_weight[k]
+        row = node_index(h, l, world, local)
+        h.r[row] = total
+        h.e[row] = wp.vec3(0.0)
+        return 0
+    ci, cj, window = fine_window(h, l, local)
     for aj in range(window[2], window[3]):
         for ai in range(window[0], window[1]):
             wa = fine_weight(h, l, ai, aj, ci, cj)

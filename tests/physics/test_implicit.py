@@ -297,9 +297,10 @@ def test_friction_holds_below_the_friction_angle_and_lets_go_above(integrator, k
 
 
 def test_a_mesh_cloth_falls_freely():
-    """A mesh cloth (no grid, so no multigrid: its correction between sweeps is its translation) of stiff cotton in free
-    fall for half a second falls as far as the explicit solver's (backward Euler's first step lags gravity by one
-    step of motion, 2% here), within 1 cm; a residual of the sweeps alone let it hover, falling a quarter as far."""
+    """A mesh cloth (no grid of particles: its correction between sweeps is the V-cycle on a grid laid over its flat
+    rest shape, ``test_mesh_multigrid.py``) of stiff cotton in free fall for half a second falls as far as the explicit
+    solver's (backward Euler's first step lags gravity by one step of motion, 2% here), within 1 cm; a residual of the
+    sweeps alone let it hover, falling a quarter as far."""
     n = 12
     x, w = np.meshgrid(np.linspace(-0.5, 0.5, n), np.linspace(-0.5, 0.5, n))
     vertices = np.stack([x.ravel(), np.full(n * n, 2.0), w.ravel()], 1)

@@ -1,0 +1,143 @@
+"""The implicit solver's coarse correction for a mesh cloth: a grid laid over its flat rest shape as level 1 of the
+multigrid hierarchy (``cloth_warp.solvers.multigrid.mesh_layout``), where it had only its translation before. The
+step it reaches is checked against the dense backward Euler solve (``dense_implicit``), as the grid cloth's is."""
+
+import numpy as np
+import pytest
+from dense_implicit import backward_euler_step
+from helpers import model_of
+
+import cloth_warp.solvers.multigrid as multigrid
+from cloth_warp import Cloth, Simulator, Sphere, Springs
+
+
+def _sheet(n, y=0.0, bend=0.0):
+    """A unit square of ``n`` x ``n`` vertices cut into triangles, as a mesh (no grid layout); ``bend`` [m] lifts it
+    into a cylinder's arc of that sagitta across the first direction."""
+    i, j = np.meshgrid(np.arange(n), np.arange(n))
+    u = i.ravel() / (n - 1)
+    vertices = np.stack([u, y + bend * 4.0 * u * (1.0 - u), j.ravel() / (n - 1)], 1)
+    faces = []
+    for b in range(n - 1):
+        for a in range(n - 1):
+            k = b * n + a
+            faces += [[k, k + 1, k + n + 1], [k, k + n + 1, k + n]]
+    return vertices, np.array(faces)
+
+
+def _stiff_sheet(n=8, **kwargs):
+    vertices, faces = _sheet(n, **kwargs)
+    return Cloth(name="m", vertices=vertices, faces=faces, stretch=Springs(ke=3000.0, kd=1.0), pin=[[0], [n - 1]],
+                 mass=0.1)  # fmt: skip
+
+
+def test_a_flat_mesh_cloth_reaches_the_dense_step_through_its_grid(monkeypatch):
+    """One step of a stiff 8x8 triangulated sheet (springs on its edges and across them, two corners pinned) from a
+    moving start, against a dense Newton solve of the same backward Euler equation: with the grid over the mesh the
+    error falls with the tolerance to float32's resolution (measured 5.0e-7 m of a 13 mm motion at 3e-5), and at
+    every tolerance it is smaller than with the cloth's translation alone, the correction a mesh cloth had before
+    (measured 1.6x to 44x; 2.2e-5 m at 3e-5, where the sweeps' local residual misses the smooth error), in fewer
+    sweeps at the tightest (34 against 56)."""
+    model = model_of([_stiff_sheet()], "cpu")
+    dq = np.zeros_like(model.initial_q)
+    dq[:, 1] = -0.01
+    dq[model.pinned] = 0.0
+    control = model.control()
+    ref = backward_euler_step(
+        model.initial_q,
+        dq,
+        model.default_inv_mass,
+        control.gravity_host[0],
+        model.springs_local,
+        model.rest_length_local.astype(np.float64),
+        control.material_ke_host[model.materials_local],
+        control.material_kd_host[model.materials_local],
+        1.0 / 60.0,
+    )
+    assert np.abs(ref - model.initial_q).max() > 0.01  # the step really moved the cloth
+    layout = multigrid.mesh_layout
+    errors, sweeps = {}, {}
+    for mode in ("grid", "translation"):
+        monkeypatch.setattr(multigrid, "mesh_layout", layout if mode == "grid" else lambda model, rows: None)
+        for tolerance in (1e-1, 1e-2, 1e-3, 3e-5):
+            sim = Simulator(model, fps=60.0, substeps=1, integrator="implicit", tolerance=tolerance, iterations=5000)
+            assert sim.solver.multigrid.mesh == (mode == "grid")
+            sim.states[0].particle_dq.assign(dq.astype(np.float32))
+            sim.step()
+            c = sim.convergence()
+            assert c.steps == 1 and c.capped == 0 and c.last_residual <= tolerance
+            errors[mode, tolerance] = float(np.abs(sim.positions() - ref).max())
+            sweeps[mode, tolerance] = c.mean_sweeps
+    grid = [errors["grid", t] for t in (1e-1, 1e-2, 1e-3, 3e-5)]
+    assert grid == sorted(grid, reverse=True), errors
+    assert errors["grid", 3e-5] < 3e-6, errors
+    for t in (1e-1, 1e-2, 1e-3, 3e-5):
+        assert errors["grid", t] < errors["translation", t], errors
+    assert sweeps["grid", 3e-5] < sweeps["translation", 3e-5], sweeps
+
+
+def test_the_grid_over_a_mesh_covers_every_coupling():
+    """The layout of a flat mesh: every vertex's bilinear weights are a partition of unity that reproduces its rest
+    position on the grid, the nodes of any two coupled vertices (springs, bending) lie within the stencil's reach of
+    each other, each node lists exactly the vertices that interpolate it, and every row entry has its neighbour's
+    slot; a curved rest shape, or more than one cloth, gets none (the translation stays)."""
+    model = model_of([_stiff_sheet(9)], "cpu")
+    rows = [(np.asarray(o), np.asarray(nb)) for o, nb in _rows(model)]
+    layout = multigrid.mesh_layout(model, rows)
+    assert layout is not None
+    n0, n1 = layout["size"]
+    nodes, weights = layout["nodes"], layout["weights"]
+    np.testing.assert_allclose(weights.sum(axis=1), 1.0, atol=1e-6)
+    assert (weights >= 0.0).all() and (nodes >= 0).all() and (nodes < n0 * n1).all()
+    # Interpolating the nodes' positions gives back each vertex's rest position (bilinear reproduces linear).
+    ij = np.stack([nodes % n0, nodes // n0], axis=2).astype(np.float64)
+    at = layout["origin"] + layout["spacing"] * np.einsum("vk,vkd->vd", weights, ij)
+    np.testing.assert_allclose(layout["centre"] + at @ layout["axes"], model.initial_q, atol=1e-6)
+    for offsets, neighbor in rows:
+        for v in range(len(offsets) - 1):
+            for w in neighbor[offsets[v] : offsets[v + 1]]:
+                d = np.abs(ij[v][:, None, :] - ij[w][None, :, :]).max()
+                assert d <= 2
+    fine_start, fine = layout["fine_start"], layout["fine"]
+    for k in range(n0 * n1):
+        members = sorted(fine[fine_start[k] : fine_start[k + 1]])
+        assert members == sorted(np.flatnonzero(((nodes == k) & (weights > 0)).any(axis=1)))
+    slot_vertex = layout["slot_vertex"]
+    for (offsets, neighbor), slots in zip(rows, layout["slots"], strict=True):
+        owner = np.repeat(np.arange(len(offsets) - 1), np.diff(offsets))
+        np.testing.assert_array_equal(slot_vertex[owner, slots], neighbor)
+    curved = model_of([_stiff_sheet(9, bend=0.2)], "cpu")
+    assert multigrid.mesh_layout(curved, _rows(curved)) is None
+    two = model_of([_stiff_sheet(5), Cloth(name="n", **_mesh_kwargs(5, 2.0))], "cpu")
+    assert multigrid.mesh_layout(two, _rows(two)) is None
+
+
+def _mesh_kwargs(n, y):
+    vertices, faces = _sheet(n, y=y)
+    return {"vertices": vertices, "faces": faces, "stretch": Springs(ke=3000.0, kd=1.0), "mass": 0.1}
+
+
+def _rows(model):
+    """Every coupling of world 0 as compressed rows, as the solver passes them (its spring rows)."""
+    sim = Simulator(model, fps=60.0, integrator="implicit")
+    a = sim.solver.adjacency
+    return [(a.offsets.numpy(), a.neighbor.numpy())]
+
+
+@pytest.mark.parametrize("self_collision", [False, True])
+def test_a_mesh_frame_in_one_launch_equals_the_stage_launches(self_collision):
+    """The CPU device's one-launch frame runs the mesh's correction (its grid's assembly, V-cycle and line search)
+    in the launches' order: the same bits as a launch a stage, with a sphere and a strain limit in the solve."""
+    runs = []
+    for one_launch in (True, False):
+        vertices, faces = _sheet(8, y=1.0)
+        cloth = Cloth(name="m", vertices=vertices - [0.5, 0.0, 0.5], faces=faces, material="cotton",
+                      pin=[[0], [7]], max_strain=0.05)  # fmt: skip
+        model = model_of([cloth], "cpu", spheres=[Sphere(center=(0.0, 0.5, 0.0), radius=0.25)])
+        sim = Simulator(model, fps=60.0, integrator="implicit", self_collision=self_collision)
+        assert sim.solver.multigrid.mesh
+        sim.solver.serial = one_launch
+        sim.step(20)
+        runs.append(sim.positions())
+    np.testing.assert_array_equal(runs[0], runs[1])
+    assert np.abs(runs[0] - model.initial_q).max() > 0.1
