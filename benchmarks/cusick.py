@@ -3,7 +3,7 @@
     python -m benchmarks.cusick [--device cpu] [--cells 40] [--presets cotton,...] [--integrators verlet,implicit]
                                 [--drag 2] [--settle-speed 0.002] [--max-seconds 30] [--pixel 0.0005]
                                 [--out DIR [--name NAME]] [--usd DIR] [--cross] [--imperfection MM --seeds 0,1,2]
-                                [--damping S]
+                                [--damping S] [--gravity-ramp S]
                                 [--implicit-substeps N] [--iterations N] [--tolerance T]   # diagnosis only
 
 A circular specimen of 30 cm diameter is clamped between two discs of 18 cm diameter and drapes under its own
@@ -50,6 +50,9 @@ measurement of fabric drape", J. Text. Inst. 59). Here, with the package's publi
   the table adds each integrator's mean DC over the specimens and their difference, paired by specimen.
 - ``--damping S``: the material's Rayleigh damping time (``cw.Material(preset=..., damping=S)``; the presets have
   none), for both integrators and the restarts.
+- ``--gravity-ramp S``: a quasi-static drape instead of a fall: gravity grows from 0 to its full value over ``S``
+  simulated seconds (smoothstep, ``Simulator.set_gravity`` every frame), then the specimen settles as above. A
+  drape that depends on its path only through the dynamics of the fall comes out the same for both integrators.
 
 Published bands (``BANDS``, in ``benchmarks/cusick_report.py`` with the tables): the drape coefficients of the
 fabric families, with where each comes from; a preset without a source says so (``band: null``; so far every one:
@@ -265,6 +268,24 @@ def measure(q, start, faces, rings, pixel, material) -> dict:
     }
 
 
+def ramp_gravity(sim, faces, seconds: float) -> dict:
+    """Steps ``sim`` for ``seconds`` with gravity growing from 0 to its full value (smoothstep of the time, set every
+    frame), then leaves it full: the DC every ``CHECK_SECONDS`` on the way (``t``, ``dc``)."""
+    full = np.array(sim.control.gravity_host[0], np.float64)
+    frames = max(1, round(seconds * FPS))
+    every = round(FPS * CHECK_SECONDS)
+    history = {"t": [], "dc": []}
+    for f in range(frames):
+        s = (f + 0.5) / frames
+        sim.set_gravity(tuple(full * (s * s * (3.0 - 2.0 * s))))
+        sim.step()
+        if (f + 1) % every == 0:
+            history["t"].append(round((f + 1) / FPS, 4))
+            history["dc"].append(round(drape_coefficient(shadow_area(sim.positions(), faces, CHECK_PIXEL)), 3))
+    sim.set_gravity(tuple(full))
+    return history
+
+
 def drape(
     preset: str,
     integrator: str,
@@ -280,11 +301,13 @@ def drape(
     imperfection: float = 0.0,
     seed: int = 0,
     damping: float = 0.0,
+    gravity_ramp: float = 0.0,
 ) -> dict:
     """Drapes ``preset`` with ``integrator`` until settled; the record. ``implicit``: options of the implicit
     integrator other than its defaults (``substeps``, ``iterations``, ``tolerance``), for diagnosis;
     ``imperfection`` [m] and ``seed``: the specimen's flatness imperfection; ``damping`` [s]: the material's
-    Rayleigh damping time (:func:`specimen`)."""
+    Rayleigh damping time (:func:`specimen`); ``gravity_ramp`` [s]: gravity grown over that time first
+    (:func:`ramp_gravity`), a quasi-static drape."""
     import cloth_warp as cw
 
     t0 = time.perf_counter()
@@ -300,6 +323,7 @@ def drape(
         damping=damping,
     )
     build_s = time.perf_counter() - t0
+    ramp = ramp_gravity(sim, faces, gravity_ramp) if gravity_ramp > 0.0 else None
     run = settle(sim, faces, pinned, settle_speed=settle_speed, max_seconds=max_seconds)
     q = sim.positions(copy=True)
     variant = "".join(f"-{k}{v}" for k, v in sorted(options.items()) if k != "substeps" or v != "auto")
@@ -307,6 +331,8 @@ def drape(
         variant += f"-damping{damping:g}"
     if imperfection > 0.0:
         variant += f"-imperfection{imperfection * 1e3:g}mm-seed{seed}"
+    if ramp is not None:
+        variant += f"-ramp{gravity_ramp:g}s"
     record = {
         "case": f"cusick-{preset}-{integrator}{variant}",
         "preset": preset,
@@ -333,6 +359,9 @@ def drape(
         "band": BANDS.get(preset),
         "issue_band_uncited": ISSUE_BANDS.get(preset),
     }
+    if ramp is not None:
+        record["gravity_ramp_s"] = gravity_ramp
+        record["ramp_history"] = ramp  # the settling's own history (``history``) starts after the ramp
     convergence = sim.convergence()
     if convergence is not None:
         record["convergence"] = convergence.describe()
@@ -433,6 +462,9 @@ def main(argv=None) -> int:
     p.add_argument(
         "--damping", type=float, default=0.0, help="the material's Rayleigh damping time [s] (the presets': 0)"
     )
+    p.add_argument(
+        "--gravity-ramp", type=float, default=0.0, help="grow gravity from 0 over this many seconds first [s]"
+    )
     p.add_argument("--seeds", default="0", help="with --imperfection: one specimen a seed, e.g. 0,1,2")
     p.add_argument("--out", help="write DIR/cusick.jsonl (DIR/NAME.jsonl with --name)")
     p.add_argument("--name", default="cusick", help="the records' file name in --out, without .jsonl")
@@ -490,7 +522,10 @@ def main(argv=None) -> int:
     if args.seeds != "0" and not args.imperfection > 0.0:
         p.error(f"--seeds {args.seeds}: needs --imperfection > 0 (a flat specimen has no seed)")
     seeds = [int(k) for k in args.seeds.split(",")] if args.imperfection > 0.0 else [0]
+    if args.gravity_ramp < 0.0:
+        p.error(f"--gravity-ramp {args.gravity_ramp:g}: must be >= 0 seconds")
     specimen_args = {"imperfection": args.imperfection * 1e-3, "damping": args.damping}
+    drape_args = {**specimen_args, "gravity_ramp": args.gravity_ramp}
     for preset in args.presets.split(","):
         for seed in seeds:
             done = {}
@@ -498,7 +533,7 @@ def main(argv=None) -> int:
             for integrator in integrators:
                 case = {"case": f"cusick-{preset}-{integrator}{label}", "preset": preset, "integrator": integrator}
                 r = run(case, functools.partial(drape, preset, integrator, usd_dir=args.usd, seed=seed,
-                                                **specimen_args, **common))  # fmt: skip
+                                                **drape_args, **common))  # fmt: skip
                 if "error" not in r:
                     done[integrator] = r["case"]
             if args.cross and len(done) == 2:

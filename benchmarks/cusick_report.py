@@ -57,6 +57,8 @@ def table(records: list[dict]) -> str:
 
         rec = e or i
         shape = "flat" if not rec.get("imperfection_m") else f"{rec['imperfection_m'] * 1e3:g} mm, seed {seed}"
+        if rec.get("gravity_ramp_s"):
+            shape += f", gravity over {rec['gravity_ramp_s']:g} s"
         lines.append(
             f"| {preset} | {shape} | {get(e, 'dc_percent', '.1f')} | {get(i, 'dc_percent', '.1f')} | {diff} "
             f"| {band_text} "

@@ -122,3 +122,22 @@ def test_cusick_mean_difference_pairs_the_same_specimens():
     d, se, paired = mean_difference(explicit, {3: 45.0, 4: 53.0, 5: 67.0})  # other specimens: two samples
     assert not paired and d == pytest.approx(5.0)
     assert se == pytest.approx(np.sqrt(np.var([40, 50, 60], ddof=1) / 3 + np.var([45, 53, 67], ddof=1) / 3))
+
+
+def test_cusick_gravity_ramp_grows_gravity_and_leaves_it_full():
+    """``--gravity-ramp``: every frame's gravity, set before it, grows as the smoothstep of the time from nearly
+    nothing to the full value, which the simulator keeps after the ramp; the DC is recorded on the way."""
+    from benchmarks import cusick
+
+    sim, _start, faces, *_ = cusick.specimen("cotton", "implicit", cells=6)
+    full = sim.control.gravity_host[0].copy()
+    seen, set_gravity = [], sim.set_gravity
+    sim.set_gravity = lambda g: (seen.append((sim.frame, np.asarray(g, np.float64))), set_gravity(g))
+    history = cusick.ramp_gravity(sim, faces, 0.25)
+    assert [frame for frame, _ in seen] == [*range(15), 15] and sim.frame == 15
+    share = np.array([g[1] / full[1] for _, g in seen])
+    t = (np.arange(15) + 0.5) / 15
+    np.testing.assert_allclose(share[:-1], t * t * (3 - 2 * t), rtol=1e-6)
+    assert share[0] < 0.01 and share[-1] == pytest.approx(1.0)
+    np.testing.assert_allclose(sim.control.gravity_host[0], full)
+    assert history["t"] == [0.25] and 0.0 < history["dc"][0] <= 100.0
