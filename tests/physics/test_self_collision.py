@@ -299,7 +299,7 @@ def _cotton_dropped(self_collision, max_strain=None, n=16, frames=45):
 def test_implicit_self_collision_and_max_strain_inside_the_solve():
     """Issue 20's (2): self-collision no longer stretches the cloth (before: 33% at 24^2, 56% with max_strain 0.01;
     now within 1.5x of the run without it), with max_strain = 0.01 every frame within 1.05%, and no crossings (the
-    run without self-collision crosses). Measured at 16^2: 0.22% off, 0.20% on, 0.18% on with the bound."""
+    run without self-collision crosses). Measured at 16^2 (8b7ecd4): 0.21% off, 0.19% on, 0.18% on with the bound."""
     off, crossed_off = _cotton_dropped(False)
     on, crossed_on = _cotton_dropped(True)
     limited, crossed_limited = _cotton_dropped(True, max_strain=0.01)
