@@ -61,8 +61,10 @@ RANGE_CAP = 3.0
 
 # substeps = "auto": backward Euler damps a mode of angular frequency w by a factor exp(-w^2 h / 2) a second (its
 # amplitude ratio per step is 1 / sqrt(1 + (w h)^2)); auto keeps that loss under SWING_LOSS for the slowest motion
-# that matters, a swing of the whole cloth, w^2 = g / L with L its largest extent. Faster modes are damped more:
-# that is what makes the step stable, and what the summary line says.
+# that matters, a swing of the cloth, w^2 = g / L with L its length: its largest extent, or, when it hangs from pins
+# and that is shorter, how far it reaches from them (the farthest free particle's distance to its nearest pin: a
+# clamped Cusick specimen's 6 cm skirt, not its 30 cm diameter). Faster modes are damped more: that is what makes
+# the step stable, and what the summary line says.
 SWING_LOSS = 0.05
 
 
@@ -75,6 +77,8 @@ class ImplicitReport:
     tolerance: float = DEFAULT_TOLERANCE
     swing_omega2: float = 0.0
     """``g / L`` [1/s^2] of the cloth's swing (0: no gravity)."""
+    swing_length: float = 0.0
+    """``L`` [m]: the cloth's largest extent, or its reach from its pins where that is shorter."""
 
     @property
     def h_accurate(self) -> float:
@@ -103,8 +107,8 @@ class ImplicitReport:
             f"{substeps} substeps per frame (dt {h * 1e3:.4g} ms), implicit (backward Euler by vertex block descent, "
             f"swept until every remaining correction is within {self.tolerance:g} of the step's motion, at most "
             f"{self.iterations} sweeps a substep): no stability "
-            f"limit; its damping takes {loss * 100:.2g}% a second off a swing of the whole cloth (auto keeps it "
-            f"under {SWING_LOSS * 100:g}%)"
+            f"limit; its damping takes {loss * 100:.2g}% a second off a swing of the cloth ({self.swing_length:.3g} m "
+            f"long; auto keeps it under {SWING_LOSS * 100:g}%)"
         )
 
 
@@ -472,10 +476,34 @@ class ImplicitSolver(Solver):
 
 def implicit_report(model, control, frame_dt: float, iterations: int, tolerance: float) -> ImplicitReport:
     """What the implicit integrator's substep count rests on for ``model`` (its initial shape) and ``control`` (its
-    gravity): the swing of the whole cloth, ``g / L``, with ``L`` its largest extent. It needs no solver: a sharded
-    batch's plan asks it without building one (``cloth_warp/scaleout/plan.py``)."""
-    x = model.initial_q
-    extent = float(np.ptp(x.reshape(model.world_count, -1, 3)[0], axis=0).max()) if len(x) else 0.0
+    gravity): the swing of the cloth, ``g / L``, with ``L`` its largest extent or its reach from its pins where that
+    is shorter (:func:`reach_from_pins`). It needs no solver: a sharded batch's plan asks it without building one
+    (``cloth_warp/scaleout/plan.py``)."""
+    x = model.initial_q.reshape(model.world_count, -1, 3)[0] if len(model.initial_q) else np.zeros((0, 3))
+    extent = float(np.ptp(x, axis=0).max()) if len(x) else 0.0
+    pinned = model.default_inv_mass[: len(x)] == 0.0
+    length = min(extent, reach_from_pins(x, pinned)) if pinned.any() and not pinned.all() else extent
     g = float(np.linalg.norm(control.gravity_host, axis=1).max()) if len(control.gravity_host) else 0.0
-    omega2 = g / extent if extent > 0.0 else 0.0
-    return ImplicitReport(frame_dt=frame_dt, iterations=iterations, tolerance=tolerance, swing_omega2=omega2)
+    omega2 = g / length if length > 0.0 else 0.0
+    return ImplicitReport(
+        frame_dt=frame_dt, iterations=iterations, tolerance=tolerance, swing_omega2=omega2, swing_length=length
+    )
+
+
+REACH_SAMPLES = 65536
+"""At most this many free particles are measured for :func:`reach_from_pins` (evenly strided; fewer only shorten
+the reach, which means more substeps, never fewer)."""
+
+
+def reach_from_pins(x: np.ndarray, pinned: np.ndarray) -> float:
+    """How far a cloth reaches from its pins [m]: the largest distance from a free particle to its nearest pinned one
+    (straight, in its initial shape), in float64, in blocks of particles."""
+    pins = np.asarray(x[pinned], np.float64)
+    free = np.asarray(x[~pinned], np.float64)
+    free = free[:: max(1, math.ceil(len(free) / REACH_SAMPLES))]
+    block = max(1, 4_000_000 // max(len(pins), 1))
+    reach = 0.0
+    for start in range(0, len(free), block):
+        d2 = ((free[start : start + block, None, :] - pins[None, :, :]) ** 2).sum(axis=2)
+        reach = max(reach, float(np.sqrt(d2.min(axis=1).max())))
+    return reach

@@ -461,6 +461,32 @@ def test_auto_substeps_keep_the_swing_loss_under_five_percent_a_second():
             assert 1.0 - (1.0 + w2 * h * h) ** (-0.5 / h) > 0.05 * 0.99
 
 
+def test_auto_substeps_follow_the_cloths_reach_from_its_pins():
+    """The swing's length is the cloth's reach from its pins where that is shorter than its extent: a 1 m sheet held
+    along its middle row swings as a 0.5 m pendulum (its free edges 0.5 m from the row), an unpinned one and one held
+    at its top corners (its bottom centre 1.12 m from them) by their 1 m extent; each count is the fewest substeps
+    that keep the loss of that swing under 5% a second."""
+    from cloth_warp.solvers.implicit import SWING_LOSS, reach_from_pins
+
+    n = 9
+    u, w = np.meshgrid(np.linspace(0.0, 1.0, n), np.linspace(0.0, 1.0, n))
+    vertices = np.stack([u.ravel(), np.full(n * n, 1.0), w.ravel()], 1)
+    faces = [[a, a + 1, a + n + 1] for a in range(n * n - n) if a % n < n - 1]
+    faces += [[a, a + n + 1, a + n] for a in range(n * n - n) if a % n < n - 1]
+    middle = [[k] for k in range(n * n) if k // n == n // 2]
+    corners = [[n * n - n], [n * n - 1]]
+    for pin, length in ((middle, 0.5), ([], 1.0), (corners, 1.0)):
+        cloth = Cloth(name="c", vertices=vertices, faces=np.array(faces), material="cotton", pin=pin)
+        sim = Simulator.from_scene(Scene(simulation=Simulation(integrator="implicit"), cloths=[cloth]), device="cpu")
+        report = sim.solver.analyze(sim.control, sim.frame_dt, None)
+        assert report.swing_length == pytest.approx(length, rel=1e-6), (pin, report.swing_length)
+        h = 2.0 * -np.log(1.0 - SWING_LOSS) * length / 9.8
+        assert sim.substeps == report.auto_substeps == int(np.ceil(sim.frame_dt / h - 1e-9))
+    pinned = np.zeros(n * n, bool)
+    pinned[[k[0] for k in corners]] = True
+    assert reach_from_pins(vertices, pinned) == pytest.approx(np.hypot(0.5, 1.0), rel=1e-9)
+
+
 @pytest.mark.parametrize("self_collision", [False, True])
 def test_cpu_frame_in_one_launch_equals_the_stage_launches(self_collision):
     """On the CPU device a frame (a substep, or a round of sweeps with self-contact) runs in one launch, looping over
