@@ -57,3 +57,20 @@ def backward_euler_step(
         jac[fixed, fixed] = 1.0
         x = x - np.linalg.solve(jac, r).reshape(-1, 3)
     return x
+
+
+def model_step(model, dq_n, h=1.0 / 60.0):
+    """:func:`backward_euler_step` of world 0 of a cloth_warp ``Model`` of springs from its initial positions with the
+    displacement ``dq_n``: its masses, pins, gravity, springs, rest lengths and spring constants as built."""
+    control = model.control()
+    return backward_euler_step(
+        model.initial_q,
+        dq_n,
+        model.default_inv_mass,
+        control.gravity_host[0],
+        model.springs_local,
+        model.rest_length_local.astype(np.float64),
+        control.material_ke_host[model.materials_local],
+        control.material_kd_host[model.materials_local],
+        h,
+    )

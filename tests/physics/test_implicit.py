@@ -6,7 +6,7 @@ deterministic, and reports how it converged."""
 
 import numpy as np
 import pytest
-from dense_implicit import backward_euler_step
+from dense_implicit import model_step
 from helpers import grid_cloth, model_of
 
 import cloth_warp as cw
@@ -36,18 +36,7 @@ def test_reaches_the_dense_backward_euler_step_to_its_tolerance(device):
     dq = np.zeros_like(model.initial_q)
     dq[:, 1] = -0.01
     dq[model.pinned] = 0.0
-    control = model.control()
-    ref = backward_euler_step(
-        model.initial_q,
-        dq,
-        model.default_inv_mass,
-        control.gravity_host[0],
-        model.springs_local,
-        model.rest_length_local.astype(np.float64),
-        control.material_ke_host[model.materials_local],
-        control.material_kd_host[model.materials_local],
-        1.0 / 60.0,
-    )
+    ref = model_step(model, dq)
     errors = []
     for tolerance in (1e-1, 1e-3, 3e-5):
         sim = _one_step(model, tolerance, dq, iterations=2000)

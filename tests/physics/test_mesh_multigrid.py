@@ -4,7 +4,7 @@ step it reaches is checked against the dense backward Euler solve (``dense_impli
 
 import numpy as np
 import pytest
-from dense_implicit import backward_euler_step
+from dense_implicit import model_step
 from helpers import model_of
 
 import cloth_warp.solvers.multigrid as multigrid
@@ -42,18 +42,7 @@ def test_a_flat_mesh_cloth_reaches_the_dense_step_through_its_grid(monkeypatch):
     dq = np.zeros_like(model.initial_q)
     dq[:, 1] = -0.01
     dq[model.pinned] = 0.0
-    control = model.control()
-    ref = backward_euler_step(
-        model.initial_q,
-        dq,
-        model.default_inv_mass,
-        control.gravity_host[0],
-        model.springs_local,
-        model.rest_length_local.astype(np.float64),
-        control.material_ke_host[model.materials_local],
-        control.material_kd_host[model.materials_local],
-        1.0 / 60.0,
-    )
+    ref = model_step(model, dq)
     assert np.abs(ref - model.initial_q).max() > 0.01  # the step really moved the cloth
     layout = multigrid.mesh_layout
     errors, sweeps = {}, {}
