@@ -87,29 +87,28 @@ def mesh_layout(model, rows: list) -> dict | None:
 
 
 def _stencil_slots(n: int, rows: list) -> dict | None:
-    """Each vertex's distinct neighbours over every coupling in its stencil row's slots (itself in the centre):
-    ``slot_vertex``, the slot of every entry of ``rows`` (``slots``) and the coupled pairs (``coupled``); None when a
-    vertex has more neighbours than the stencil has slots."""
-    neighbours = [set() for _ in range(n)]
-    for offsets, neighbor in rows:
-        for i in range(n):
-            neighbours[i].update(int(j) for j in neighbor[offsets[i] : offsets[i + 1]] if j != i)
-    if max(len(s) for s in neighbours) > SLOTS - 1:
+    """Each vertex's distinct neighbours over every coupling in its stencil row's slots (itself in the centre), in
+    the neighbours' order: ``slot_vertex``, the slot of every entry of ``rows`` (``slots``) and the coupled pairs
+    (``coupled``); None when a vertex has more neighbours than the stencil has slots."""
+    owners = [np.repeat(np.arange(n, dtype=np.int64), np.diff(offsets)) for offsets, _ in rows]
+    codes = [owner * n + np.asarray(neighbor, np.int64) for owner, (_, neighbor) in zip(owners, rows, strict=True)]
+    every = np.concatenate(codes) if codes else np.zeros(0, np.int64)
+    pairs = np.unique(every[every // n != every % n])
+    owner, other = pairs // n, pairs % n
+    first = np.searchsorted(owner, np.arange(n))
+    rank = np.arange(len(pairs)) - first[owner]
+    if len(pairs) and rank.max() >= SLOTS - 1:
         return None
-    free_slots = [k for k in range(SLOTS) if k != SLOTS // 2]
+    free_slots = np.array([k for k in range(SLOTS) if k != SLOTS // 2], np.int32)
     slot_vertex = np.full((n, SLOTS), -1, np.int32)
     slot_vertex[:, SLOTS // 2] = np.arange(n)
-    slot_of = []
-    for i, near in enumerate(neighbours):
-        order = sorted(near)
-        slot_vertex[i, free_slots[: len(order)]] = order
-        slot_of.append({j: free_slots[k] for k, j in enumerate(order)} | {i: SLOTS // 2})
+    slot_vertex[owner, free_slots[rank]] = other
     slots = []
-    for offsets, neighbor in rows:
-        row_of = np.repeat(np.arange(n), np.diff(offsets))
-        slots.append(np.array([slot_of[i][int(j)] for i, j in zip(row_of, neighbor, strict=True)], np.int32))
-    coupled = np.array([(i, j) for i in range(n) for j in neighbours[i]], np.int64).reshape(-1, 2)
-    return {"slot_vertex": slot_vertex, "slots": slots, "coupled": coupled}
+    for code in codes:
+        at = np.minimum(np.searchsorted(pairs, code), max(len(pairs) - 1, 0))
+        own = code // n == code % n
+        slots.append(np.where(own, SLOTS // 2, free_slots[rank[at]] if len(pairs) else SLOTS // 2).astype(np.int32))
+    return {"slot_vertex": slot_vertex, "slots": slots, "coupled": np.stack([owner, other], axis=1)}
 
 
 def _grid_over(uv: np.ndarray, coupled: np.ndarray, edge: float) -> dict:
