@@ -82,8 +82,24 @@ def mesh_layout(model, rows: list) -> dict | None:
     stencil = _stencil_slots(n, rows)
     if stencil is None:
         return None
-    uv = (rest - centre) @ axes[:2].T
-    return {"centre": centre, "axes": axes[:2], **_grid_over(uv, stencil.pop("coupled"), edge), **stencil}
+    plane = _tightest_axes(rest - centre, axes[:2])
+    uv = (rest - centre) @ plane.T
+    return {"centre": centre, "axes": plane, **_grid_over(uv, stencil.pop("coupled"), edge), **stencil}
+
+
+def _tightest_axes(x: np.ndarray, axes: np.ndarray) -> np.ndarray:
+    """The in-plane axes, turned by the whole degree that gives the bounding rectangle of ``x`` the least area, if
+    that is 2% less than the given axes' (the principal axes of a square or a disc are any two: a square's grid
+    could lie at 45 degrees, with twice the nodes). Measured on at most 8192 of the points, evenly strided."""
+    x = x[:: max(1, len(x) // 8192)]
+    best, area = axes, np.prod(np.ptp(x @ axes.T, axis=0))
+    for degrees in range(1, 90):
+        t = np.radians(degrees)
+        turned = np.stack([np.cos(t) * axes[0] + np.sin(t) * axes[1], -np.sin(t) * axes[0] + np.cos(t) * axes[1]])
+        a = np.prod(np.ptp(x @ turned.T, axis=0))
+        if a < 0.98 * area and (best is axes or a < np.prod(np.ptp(x @ best.T, axis=0))):
+            best = turned
+    return best
 
 
 def _stencil_slots(n: int, rows: list) -> dict | None:

@@ -34,10 +34,10 @@ def _stiff_sheet(n=8, **kwargs):
 def test_a_flat_mesh_cloth_reaches_the_dense_step_through_its_grid(monkeypatch):
     """One step of a stiff 8x8 triangulated sheet (springs on its edges and across them, two corners pinned) from a
     moving start, against a dense Newton solve of the same backward Euler equation: with the grid over the mesh the
-    error falls with the tolerance to float32's resolution (measured 5.0e-7 m of a 13 mm motion at 3e-5), and at
+    error falls with the tolerance to float32's resolution (measured 7.5e-7 m of a 13 mm motion at 3e-5), and at
     every tolerance it is smaller than with the cloth's translation alone, the correction a mesh cloth had before
-    (measured 1.6x to 44x; 2.2e-5 m at 3e-5, where the sweeps' local residual misses the smooth error), in fewer
-    sweeps at the tightest (34 against 56)."""
+    (measured 1.4x to 29x; 2.2e-5 m at 3e-5, where the sweeps' local residual misses the smooth error), in fewer
+    sweeps at the tightest (32 against 56)."""
     model = model_of([_stiff_sheet()], "cpu")
     dq = np.zeros_like(model.initial_q)
     dq[:, 1] = -0.01
