@@ -70,8 +70,10 @@ def test_the_grid_over_a_mesh_covers_every_coupling():
     position on the grid, the nodes of any two coupled vertices (springs, bending) lie within the stencil's reach of
     each other, each node lists exactly the vertices that interpolate it, and every row entry has its neighbour's
     slot; a curved rest shape, or more than one cloth, gets none (the translation stays)."""
-    model = model_of([_stiff_sheet(9)], "cpu")
+    vertices, faces = _sheet(9)
+    model = model_of([Cloth(name="m", vertices=vertices, faces=faces, material="cotton", pin=[[0]])], "cpu")
     rows = [(np.asarray(o), np.asarray(nb)) for o, nb in _rows(model)]
+    assert len(rows) == 2  # the edges' springs and the bending operator's 2-ring
     layout = multigrid.mesh_layout(model, rows)
     assert layout is not None
     n0, n1 = layout["size"]
@@ -101,16 +103,70 @@ def test_the_grid_over_a_mesh_covers_every_coupling():
     assert multigrid.mesh_layout(two, _rows(two)) is None
 
 
+def test_the_mesh_grid_level_is_the_galerkin_product():
+    """Level 1 of a mesh cloth's hierarchy, as the solver assembled it, is ``P^T A_0 P``: ``A_0`` the mesh's fine
+    system read back from its stencil rows (springs and bending of cotton, a sphere's contact; pinned vertices' rows
+    and columns dropped), ``P`` the bilinear interpolation from the grid, both rebuilt here in dense numpy from the
+    layout; the sheet jittered, turned out of the axes and pinned at one corner, after 15 frames (measured: 4.4e-7 of
+    the largest block, float32's rounding; symmetric to 1.6e-7)."""
+    vertices, faces = _sheet(12)
+    rng = np.random.default_rng(0)
+    vertices[:, [0, 2]] += rng.uniform(-0.02, 0.02, (len(vertices), 2))
+    t, p = 0.7, 0.4
+    turn = np.array([[np.cos(t), 0, np.sin(t)], [0, 1, 0], [-np.sin(t), 0, np.cos(t)]])
+    tilt = np.array([[1, 0, 0], [0, np.cos(p), -np.sin(p)], [0, np.sin(p), np.cos(p)]])
+    vertices = (vertices - 0.5) @ turn.T @ tilt.T + [0.0, 1.0, 0.0]
+    cloth = Cloth(name="m", vertices=vertices, faces=faces, material="cotton", pin=[[0]])
+    model = model_of([cloth], "cpu", spheres=[Sphere(center=(0.0, 0.6, 0.0), radius=0.3)])
+    sim = Simulator(model, fps=60.0, substeps=2, integrator="implicit", tolerance=1e-3, iterations=60)
+    mg = sim.solver.multigrid
+    assert mg.mesh and model.bending is not None
+    sim.step(15)
+    h = mg.hierarchy
+    a, start = h.a.numpy(), h.start.numpy()
+    slot_vertex, nodes, weights = h.slot_vertex.numpy(), h.vertex_node.numpy(), h.vertex_weight.numpy()
+    n = model.particles_per_world
+    (n0, n1) = mg.sizes[1]
+    free = model.default_inv_mass[:n] != 0.0
+    a0 = np.zeros((3 * n, 3 * n))
+    for i in range(n):
+        for k in range(25):
+            if slot_vertex[i, k] >= 0:
+                j = slot_vertex[i, k]
+                a0[3 * i : 3 * i + 3, 3 * j : 3 * j + 3] += a[i, k]
+    keep = np.repeat(free, 3).astype(float)
+    a0 *= keep[:, None] * keep[None, :]
+    interp = np.zeros((3 * n, 3 * n0 * n1))
+    for i in np.flatnonzero(free):
+        for q in range(4):
+            interp[3 * i : 3 * i + 3, 3 * nodes[i, q] : 3 * nodes[i, q] + 3] += weights[i, q] * np.eye(3)
+    a1 = np.zeros((3 * n0 * n1, 3 * n0 * n1))
+    for k in range(n0 * n1):
+        ci, cj = k % n0, k // n0
+        for s in range(25):
+            bi, bj = ci + s % 5 - 2, cj + s // 5 - 2
+            if 0 <= bi < n0 and 0 <= bj < n1:
+                a1[3 * k : 3 * k + 3, 3 * (bj * n0 + bi) : 3 * (bj * n0 + bi) + 3] += a[start[1] + k, s]
+            else:
+                assert not a[start[1] + k, s].any()  # nothing assembled into a slot off the grid
+    scale = np.abs(a1).max()
+    assert scale > 0.0
+    np.testing.assert_allclose(a1, interp.T @ a0 @ interp, rtol=0.0, atol=1e-5 * scale)
+    np.testing.assert_allclose(a1, a1.T, rtol=0.0, atol=1e-5 * scale)
+
+
 def _mesh_kwargs(n, y):
     vertices, faces = _sheet(n, y=y)
     return {"vertices": vertices, "faces": faces, "stretch": Springs(ke=3000.0, kd=1.0), "mass": 0.1}
 
 
 def _rows(model):
-    """Every coupling of world 0 as compressed rows, as the solver passes them (its spring rows)."""
+    """Every coupling of world 0 as compressed rows, as the solver passes them (its spring rows, and the bending
+    operator's where the cloth has one)."""
     sim = Simulator(model, fps=60.0, integrator="implicit")
     a = sim.solver.adjacency
-    return [(a.offsets.numpy(), a.neighbor.numpy())]
+    rows = [(a.offsets.numpy(), a.neighbor.numpy())]
+    return rows + ([tuple(np.asarray(r) for r in model.bending[:2])] if model.bending is not None else [])
 
 
 @pytest.mark.parametrize("self_collision", [False, True])
