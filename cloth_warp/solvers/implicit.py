@@ -481,7 +481,7 @@ def implicit_report(model, control, frame_dt: float, iterations: int, tolerance:
     (``cloth_warp/scaleout/plan.py``)."""
     x = model.initial_q.reshape(model.world_count, -1, 3)[0] if len(model.initial_q) else np.zeros((0, 3))
     extent = float(np.ptp(x, axis=0).max()) if len(x) else 0.0
-    pinned = model.default_inv_mass[: len(x)] == 0.0
+    pinned = model.pinned[: len(x)]
     length = min(extent, reach_from_pins(x, pinned)) if pinned.any() and not pinned.all() else extent
     g = float(np.linalg.norm(control.gravity_host, axis=1).max()) if len(control.gravity_host) else 0.0
     omega2 = g / length if length > 0.0 else 0.0

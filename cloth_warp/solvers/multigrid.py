@@ -92,13 +92,14 @@ def _tightest_axes(x: np.ndarray, axes: np.ndarray) -> np.ndarray:
     that is 2% less than the given axes' (the principal axes of a square or a disc are any two: a square's grid
     could lie at 45 degrees, with twice the nodes). Measured on at most 8192 of the points, evenly strided."""
     x = x[:: max(1, len(x) // 8192)]
-    best, area = axes, np.prod(np.ptp(x @ axes.T, axis=0))
+    area = np.prod(np.ptp(x @ axes.T, axis=0))
+    best, best_area = axes, 0.98 * area
     for degrees in range(1, 90):
         t = np.radians(degrees)
         turned = np.stack([np.cos(t) * axes[0] + np.sin(t) * axes[1], -np.sin(t) * axes[0] + np.cos(t) * axes[1]])
         a = np.prod(np.ptp(x @ turned.T, axis=0))
-        if a < 0.98 * area and (best is axes or a < np.prod(np.ptp(x @ best.T, axis=0))):
-            best = turned
+        if a < best_area:
+            best, best_area = turned, a
     return best
 
 
@@ -247,7 +248,7 @@ class Multigrid:
         h.limit_slot = wp.array(slots[-1] if limit_rows is not None else one_i, dtype=int, device=d)
         # A cloth held by nothing is soft in translation, the one mode the coarsest grid's sweeps leave (a pinned
         # cloth's translation stretches its pins' springs, which the sweeps see): its best shift is solved there.
-        held = bool((model.default_inv_mass[: model.particles_per_world] == 0.0).any() or model.handles)
+        held = bool(model.pinned[: model.particles_per_world].any() or model.handles)
         self.shift = not held
         """Whether the coarsest level's correction takes its best uniform shift (a world with no pinned particle)."""
         self._set_schedule(schedule(sizes, self.colors, False, model.particles_per_world, h.cloths, shift=self.shift))

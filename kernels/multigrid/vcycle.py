@@ -108,22 +108,19 @@ def restrict_node(h: Hierarchy, params: Params, solve: Solve, l: int, start: int
             a_local = h.node_fine[k]
             if params.inv_mass[base + a_local] != 0.0:
                 total += h.r[node_index(h, 0, world, a_local)] * h.node_fine_weight[k]
-        row = node_index(h, l, world, local)
-        h.r[row] = total
-        h.e[row] = wp.vec3(0.0)
-        return 0
-    ci, cj, window = fine_window(h, l, local)
-    for aj in range(window[2], window[3]):
-        for ai in range(window[0], window[1]):
-            wa = fine_weight(h, l, ai, aj, ci, cj)
-            a_local = aj * nf0 + ai
-            if wa > 0.0:
-                if f == 0:
-                    if params.inv_mass[base + a_local] != 0.0:
-                        total += h.r[node_index(h, 0, world, a_local)] * wa
-                else:
-                    res = h.r[node_index(h, f, world, a_local)] - stencil_product(h, f, world, a_local, 0)
-                    total += res * wa
+    else:
+        ci, cj, window = fine_window(h, l, local)
+        for aj in range(window[2], window[3]):
+            for ai in range(window[0], window[1]):
+                wa = fine_weight(h, l, ai, aj, ci, cj)
+                a_local = aj * nf0 + ai
+                if wa > 0.0:
+                    if f == 0:
+                        if params.inv_mass[base + a_local] != 0.0:
+                            total += h.r[node_index(h, 0, world, a_local)] * wa
+                    else:
+                        res = h.r[node_index(h, f, world, a_local)] - stencil_product(h, f, world, a_local, 0)
+                        total += res * wa
     row = node_index(h, l, world, local)
     h.r[row] = total
     h.e[row] = wp.vec3(0.0)
