@@ -17,7 +17,8 @@ import numpy as np
 
 from .bending import grid_bending_operator, mesh_bending_operator
 from .errors import SceneError
-from .material import MEMBRANE, NONE, SHEAR_MODULUS, TENSION, lumped_masses, mesh_edge_factors, slot_stiffness
+from .material import MEMBRANE, NONE, SHEAR_MODULUS, TENSION, lumped_masses, slot_stiffness
+from .membrane import rest_frames
 from .model import BEND, SHEAR, STRETCH, ClothInfo, GridLayout, HandleInfo, MeshColliderInfo, Model
 from .motion import Keyframes
 from .scene import Cloth, MeshCollider, Plane, Scene, Sphere, check_mesh_arrays
@@ -228,8 +229,14 @@ def _material_model(material, x, tris, resolution):
         return pairs, kinds, mass, (np.array([TENSION, SHEAR_MODULUS, NONE]), np.ones(3))
     pairs, kinds = mesh_springs(tris)
     pairs = pairs[kinds == STRETCH]  # edges only: the bending operator replaces the bend springs
-    factors = mesh_edge_factors(x, tris, pairs)
-    return pairs, np.arange(len(pairs), dtype=np.int32), mass, (np.full(len(pairs), MEMBRANE), factors)
+    # Three slots: the membrane triangles' S and G (kernels/membrane.py), and the edges', which carry no force: they
+    # are the cloth's topology for the solvers (spacing, colours, coarse grid) and its strain bounds' edges.
+    slots = (np.array([MEMBRANE, SHEAR_MODULUS, NONE]), np.array([1.0, 1.0, 0.0]))
+    return pairs, np.full(len(pairs), MESH_EDGE_SLOT, np.int32), mass, slots
+
+
+MESH_MEMBRANE_SLOT, MESH_EDGE_SLOT = 0, 2
+"""A mesh material cloth's slots: its membrane's ``S`` (``G`` the next), its edges' (no stiffness)."""
 
 
 class ModelBuilder:
@@ -255,6 +262,10 @@ class ModelBuilder:
         self.tethers: list[tuple] = []
         """Per strain-limited cloth: (particles, their pins, rest distances [m], max strain) (:func:`tethers`)."""
         """Per strain-limited cloth: (edge pairs from its first particle, colours, rest lengths [m], max strain)."""
+        self.penalty_material: list[np.ndarray] = []
+        self.membrane: list[tuple] = []
+        """Per mesh material cloth: (triangles from particle 0, inverse rest edge matrices, rest areas, the material
+        slot of its S) of its membrane (``cloth_warp.membrane``)."""
         self.bending: list[tuple] = []
         """Per material cloth: (first particle, cloth index, row offsets, neighbours, weights) of its bending
         operator (``cloth_warp.bending.bending_operator``)."""
@@ -277,6 +288,9 @@ class ModelBuilder:
             self.material_ke.extend(ke.tolist())
             self.material_kd.extend((cloth.material.damping * ke).tolist())
             self._add_bending(cloth, x, tris, start, len(self.cloths))
+            if resolution is None:
+                dinv, area = rest_frames(x, tris)
+                self.membrane.append((tris + start, dinv, area, material_start + MESH_MEMBRANE_SLOT))
         held = self._add_handles(cloth, x, resolution, start, mass)
         inv_mass = 1.0 / mass
         inv_mass[pinned] = 0.0
@@ -296,6 +310,10 @@ class ModelBuilder:
             particle, pin, length = tethers(x, tris, resolution, pinned, edges)
             self.tethers.append((particle + start, pin + start, length, float(cloth.max_strain)))
         self.spring_material.append(kinds + material_start)
+        # The slot whose stiffness scales a strain bound's penalty along each spring: a mesh material cloth's edges
+        # carry none, its membrane's S does.
+        membrane = cloth.material is not None and resolution is None
+        self.penalty_material.append(np.full(len(pairs), material_start) if membrane else kinds + material_start)
         info = ClothInfo(
             cloth.name,
             start,

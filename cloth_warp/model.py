@@ -19,6 +19,7 @@ import warp as wp
 from ._warp import init_warp_quietly
 from .control import Control
 from .errors import SceneError
+from .membrane import vertex_rows
 from .motion import IDENTITY, Keyframes, quat_rotate
 
 STRETCH, SHEAR, BEND = 0, 1, 2
@@ -172,6 +173,23 @@ def _bending_rows(parts: list, particles: int):
     return offsets, neighbor, weight, np.maximum(cloth, 0)
 
 
+def _membrane(parts: list, particles: int) -> dict | None:
+    """The mesh material cloths' membrane triangles (``ModelBuilder.membrane``) as one set over the world."""
+    if not parts:
+        return None
+    vertices = np.concatenate([p[0] for p in parts]).astype(np.int32)
+    offsets, tri, corner = vertex_rows(vertices, particles)
+    return {
+        "vertices": vertices,
+        "dinv": np.concatenate([p[1] for p in parts]).astype(np.float32),
+        "area": np.concatenate([p[2] for p in parts]).astype(np.float32),
+        "material": np.concatenate([np.full(len(p[0]), p[3]) for p in parts]).astype(np.int32),
+        "offsets": offsets,
+        "tri": tri,
+        "corner": corner,
+    }
+
+
 class Model:
     """The fixed description of the simulated system on one device (made by ``ModelBuilder.finalize``).
 
@@ -220,6 +238,12 @@ class Model:
         ``(offsets, neighbor, weight [1/m^2], cloth per particle)``, or None when no cloth is a material cloth
         (``cloth_warp.bending.bending_operator``): ``f_i = -B sum_j Q_ij (x_j - x_i)``."""
 
+        self.membrane = _membrane(builder.membrane, builder.particle_count)
+        """World 0's membrane triangles of mesh material cloths: ``vertices`` (t, 3), ``dinv`` (t, 2, 2) [1/m],
+        ``area`` (t,) [m^2], ``material`` (t,) (the slot of S; G's is the next) and each vertex's triangles as rows
+        (``offsets``, ``tri``, ``corner``), or None (``cloth_warp.membrane``)."""
+        self.penalty_materials_local = np.asarray(np.concatenate(builder.penalty_material), np.int32)
+        """World 0's slot whose stiffness scales a strain bound along each spring (its own, or its membrane's S)."""
         self.strain_edges = _strain_edges(builder.strain_edges)
         self.tethers = _tethers(builder.tethers, builder.particle_count) if builder.tethers else None
         """World 0's long-range tethers of strain-limited cloths as compressed rows over its particles

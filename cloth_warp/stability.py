@@ -42,7 +42,9 @@ import warp as wp
 
 from .errors import StabilityError
 from .kernels import linalg
+from .kernels.membrane import apply_membrane_operator
 from .kernels.springs import ModelSprings, apply_bending_operator, apply_spring_operator
+from .membrane import membrane_rows
 from .model import tile_worlds
 
 # auto substeps keep 10% below the estimated limit: room for the state moving away from the one the estimate
@@ -120,6 +122,10 @@ class _SpringSystem:
     """The model's bending rows (device arrays: offsets, neighbor, weight) and per particle its flexural
     rigidity B and bending damping beta B (host), or None."""
     particles_per_world: int = 1
+    membrane: object = None
+    """The model's membrane triangles (a ``kernels.membrane.Membrane``), or None."""
+    triangles_per_world: int = 0
+    materials_per_world: int = 1
 
     @property
     def particle_count(self) -> int:
@@ -160,6 +166,26 @@ class _Operator:
                 apply_bending_operator,
                 dim=m.particle_count,
                 inputs=[offsets, neighbor, weight, self._coef, m.particle_sqrt_inv_mass, m.particles_per_world, x],
+                outputs=[y],
+                device=m.device,
+            )
+        if m.membrane is not None:
+            wp.launch(
+                apply_membrane_operator,
+                dim=m.triangles_per_world * (m.particle_count // m.particles_per_world),
+                inputs=[
+                    m.membrane,
+                    m.triangles_per_world,
+                    m.particles_per_world,
+                    m.materials_per_world,
+                    m.springs.ke,
+                    m.springs.kd,
+                    m.particle_sqrt_inv_mass,
+                    m.q,
+                    a,
+                    b,
+                    x,
+                ],  # fmt: skip
                 outputs=[y],
                 device=m.device,
             )
@@ -257,6 +283,9 @@ def _sub_system(model, control, q_host: np.ndarray, worlds: list[int]) -> _Sprin
         q=wp.array(q, dtype=wp.vec3, device=d),
         bending=_sub_bending(model, control, worlds),
         particles_per_world=n,
+        membrane=None if model.membrane is None else membrane_rows(model),
+        triangles_per_world=0 if model.membrane is None else len(model.membrane["area"]),
+        materials_per_world=m,
     )
 
 

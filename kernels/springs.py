@@ -12,6 +12,7 @@ multiplies a spring fewer), so :func:`spring_tension` takes the relative motion 
 
 import warp as wp
 
+from .membrane import Membrane, membrane_force
 from .params import Params
 
 wp.set_module_options({"enable_backward": False})
@@ -288,6 +289,9 @@ class Bending:
     """``Q_ij`` [1/m^2]."""
     cloth: wp.array[int]
     """The cloth of each particle of world 0, shape (particles_per_world,): its flexural rigidity's index."""
+    membrane: Membrane
+    """The mesh material cloths' membrane triangles (``kernels/membrane.py``): with the bending operator, the
+    material cloths' continuum terms."""
 
 
 @wp.func
@@ -295,7 +299,8 @@ def bending_force(
     bending: Bending, params: Params, state_in: Motion, p: int, world: int, q: wp.vec3, dq: wp.vec3, inv_dt: float
 ):
     """``-B sum_j Q_ij ((x_j - x_i) + beta (v_j - v_i))`` [N] on particle ``p`` of ``world`` (motion ``q, dq``):
-    the quadratic bending force (linear in the positions) with its Rayleigh damping."""
+    the quadratic bending force (linear in the positions) with its Rayleigh damping; plus, on a mesh material
+    cloth, its membrane's force (``kernels/membrane.py``)."""
     base = world * params.particles_per_world
     local = p - base
     c = world * params.cloths_per_world + bending.cloth[local]
@@ -305,6 +310,8 @@ def bending_force(
     for k in range(bending.offsets[local], bending.offsets[local + 1]):
         j = base + bending.neighbor[k]
         s += bending.weight[k] * (ke * (state_in.q[j] - q) + kd * (state_in.dq[j] - dq))
+    if bending.membrane.offsets.shape[0] > 1:
+        return membrane_force(bending.membrane, params, state_in.q, state_in.dq, p, world, q, dq, inv_dt) - s
     return -s
 
 

@@ -11,6 +11,7 @@ from .collide import collider_count
 from .contact_energy import collider_blocks, collider_change, self_contact_blocks, self_contact_change
 from .energy import LIMIT_STIFFNESS, edge_penalty, limit_blocks, limit_change, spring_block, spring_change
 from .implicit_types import ControlIn, Substep, Sweeps, contact_clock
+from .membrane import membrane_change, membrane_vertex
 
 # Functions only (compiled into the modules that call them, with their options).
 wp.set_module_options({"enable_backward": False, "max_unroll": 1})
@@ -20,9 +21,9 @@ wp.set_module_options({"enable_backward": False, "max_unroll": 1})
 def local_change(
     m: Sweeps, c: ControlIn, s: Substep, world: int, local: int, m_h2: float, step: wp.vec3, load: wp.vec3
 ):
-    """The change of the non-quadratic terms of vertex ``local``'s energy (springs, contacts, strain bounds) when it
-    moves by ``step`` from the iterate ``s.x``, each computed as a difference (float32 cannot resolve a converging
-    step's change as the difference of two energies)."""
+    """The change of the non-quadratic terms of vertex ``local``'s energy (springs, membrane, contacts, strain
+    bounds) when it moves by ``step`` from the iterate ``s.x``, each computed as a difference (float32 cannot
+    resolve a converging step's change as the difference of two energies)."""
     base = world * c.params.particles_per_world
     i = base + local
     xi = s.x[i]
@@ -36,6 +37,8 @@ def local_change(
         mat = mb + m.adjacency.material[k]
         change += spring_change(xi - s.x[j], step, m.adjacency.rest[k], wp.length(xni - s.x_n[j]),
                                 c.params.material_ke[mat], c.params.material_kd[mat] * inv_h)  # fmt: skip
+    if m.bending.membrane.offsets.shape[0] > 1:
+        change += membrane_change(m.bending.membrane, c.params, s.x, s.x_n, world, local, inv_h, step)
     if collider_count(c.colliders, world) > 0:
         clock = contact_clock(s)
         change += collider_change(c.colliders, clock, i, xi, dxi, step, c.params.radius[i], m_h2 * s.dt * s.dt,
@@ -86,6 +89,10 @@ def vertex_system(m: Sweeps, c: ControlIn, s: Substep, world: int, local: int, m
                               c.params.material_kd[mat] * inv_h)  # fmt: skip
         g += gs
         hess += hs
+    if m.bending.membrane.offsets.shape[0] > 1:
+        gm, hm = membrane_vertex(m.bending.membrane, c.params, s.x, s.x_n, world, local, inv_h)
+        g += gm
+        hess += hm
     if m.bending.offsets.shape[0] > 1:
         cb = world * c.params.cloths_per_world + m.bending.cloth[local]
         kb = c.params.bend_ke[cb]

@@ -67,7 +67,8 @@ def mesh_layout(model, rows: list, notes: list | None = None) -> dict | None:
     mesh cloth, its rest shape not flat, or a vertex with more neighbours than the stencil has slots). A flat mesh
     cloth left without its grid, or given a grid wider than ``SPARSE_GRID`` median edges, gets a line in ``notes``.
 
-    ``rows``: the compressed rows ``(offsets, neighbor)`` of every coupling (springs, bending, limited edges). The
+    ``rows``: the compressed rows ``(offsets, neighbor)`` of every coupling (springs, bending, membrane, limited
+    edges). The
     grid's spacing is twice the median edge and at least the longest coupling's rest length, so the nodes of any two
     coupled vertices are within two of each other (the stencil's reach): checked, the spacing grown until it holds.
     Returns the grid's ``size`` (n0, n1) and where it lies (node ``(i, j)`` at ``centre + (origin + spacing (i, j))
@@ -191,6 +192,16 @@ def _grid_over(uv: np.ndarray, coupled: np.ndarray, edge: float) -> dict:
     }
 
 
+def membrane_corner_rows(membrane: dict) -> tuple[np.ndarray, np.ndarray]:
+    """The membrane's couplings as compressed rows ``(offsets, neighbor)``: each vertex's triangle entry ``k`` gives
+    entries ``2 k`` and ``2 k + 1``, the triangle's next two corners (``Hierarchy.membrane_slot``)."""
+    tv = membrane["vertices"][membrane["tri"]]
+    a = membrane["corner"]
+    k = np.arange(len(a))
+    neighbor = np.stack([tv[k, (a + 1) % 3], tv[k, (a + 2) % 3]], axis=1).ravel()
+    return 2 * membrane["offsets"], neighbor.astype(np.int32)
+
+
 def _slots(offsets: np.ndarray, neighbor: np.ndarray, n0: int) -> np.ndarray:
     """The stencil slot of each entry of compressed rows over a grid's vertices (``-1`` outside the stencil)."""
     rows = np.repeat(np.arange(len(offsets) - 1), np.diff(offsets))
@@ -219,6 +230,8 @@ class Multigrid:
         rows = [adjacency_rows]
         if model.bending is not None:
             rows.append(model.bending[:2])
+        if model.membrane is not None:
+            rows.append(membrane_corner_rows(model.membrane))
         if limit_rows is not None:
             rows.append(limit_rows)
         notes = []
@@ -270,8 +283,9 @@ class Multigrid:
         n0 = sizes[0][0]
         slots = layout["slots"] if layout is not None else [_slots(*r, n0) for r in rows]
         h.spring_slot = wp.array(slots[0], dtype=int, device=d)
-        bending = model.bending
-        h.bend_slot = wp.array(slots[1] if bending is not None else one_i, dtype=int, device=d)
+        bending, membrane = model.bending is not None, model.membrane is not None
+        h.bend_slot = wp.array(slots[1] if bending else one_i, dtype=int, device=d)
+        h.membrane_slot = wp.array(slots[1 + bending] if membrane else one_i, dtype=int, device=d)
         h.limit_slot = wp.array(slots[-1] if limit_rows is not None else one_i, dtype=int, device=d)
         # A cloth held by nothing is soft in translation, the one mode the coarsest grid's sweeps leave (a pinned
         # cloth's translation stretches its pins' springs, which the sweeps see): its best shift is solved there.
@@ -331,6 +345,7 @@ def _translation_only(h, model, enabled: bool):
         "spring_slot",
         "bend_slot",
         "limit_slot",
+        "membrane_slot",
     ):
         setattr(h, name, wp.array(one_i, dtype=int, device=d))  # fmt: skip
     h.n0 = wp.array([ppw], dtype=int, device=d)

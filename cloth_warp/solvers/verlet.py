@@ -32,6 +32,7 @@ from cloth_warp.kernels.verlet import (
     step_gather_kernel,
     substep_stages,
 )
+from cloth_warp.membrane import membrane_rows
 from cloth_warp.solvers.base import Solver, substep_end
 
 LAYOUTS = ("auto", "rows")
@@ -92,6 +93,7 @@ def bending_rows(model):
     b.neighbor = wp.array(rows[1], dtype=int, device=d)
     b.weight = wp.array(rows[2], dtype=float, device=d)
     b.cloth = wp.array(rows[3], dtype=int, device=d)
+    b.membrane = membrane_rows(model)
     return b
 
 

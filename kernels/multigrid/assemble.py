@@ -9,6 +9,7 @@ or cloths; ``coarsen_node`` over a level's nodes.
 import warp as wp
 from cloth_warp.kernels.energy import edge_penalty, limit_block, spring_block
 from cloth_warp.kernels.implicit_types import ControlIn, Solve, Substep, Sweeps
+from cloth_warp.kernels.membrane import membrane_coupling
 from cloth_warp.kernels.params import Params
 from cloth_warp.kernels.vertex_energy import vertex_system
 
@@ -32,9 +33,9 @@ wp.set_module_options({"enable_backward": False, "max_unroll": 1})
 
 @wp.func(inline=True)
 def couplings(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int, local: int, m_h2: float, row: int):
-    """The Hessian blocks coupling vertex ``local`` to its free neighbours (springs, bending, limited edges; pinned
-    neighbours do not move, so their columns drop out): into its stencil row ``row`` of level 0 (``h.a``), or, with
-    ``row < 0``, summed and returned (the translation's, ``translation_vertex``)."""
+    """The Hessian blocks coupling vertex ``local`` to its free neighbours (springs, membrane, bending, limited
+    edges; pinned neighbours do not move, so their columns drop out): into its stencil row ``row`` of level 0
+    (``h.a``), or, with ``row < 0``, summed and returned (the translation's, ``translation_vertex``)."""
     base = world * c.params.particles_per_world
     i = base + local
     inv_h = 1.0 / s.dt
@@ -53,6 +54,22 @@ def couplings(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int, loc
                 h.a[row, slot] = h.a[row, slot] - hs
             else:
                 total -= hs
+    if m.bending.membrane.offsets.shape[0] > 1:
+        mem = m.bending.membrane
+        for k in range(mem.offsets[local], mem.offsets[local + 1]):
+            hb, hc, vb, vc = membrane_coupling(mem, c.params, s.x, s.x_n, world, k, inv_h)
+            if c.params.inv_mass[base + vb] != 0.0:
+                if row >= 0:
+                    slot = h.membrane_slot[2 * k]
+                    h.a[row, slot] = h.a[row, slot] + hb
+                else:
+                    total += hb
+            if c.params.inv_mass[base + vc] != 0.0:
+                if row >= 0:
+                    slot = h.membrane_slot[2 * k + 1]
+                    h.a[row, slot] = h.a[row, slot] + hc
+                else:
+                    total += hc
     if m.bending.offsets.shape[0] > 1:
         cb = world * c.params.cloths_per_world + m.bending.cloth[local]
         kb = c.params.bend_ke[cb] + c.params.bend_kd[cb] * inv_h

@@ -21,6 +21,7 @@ from cloth_warp.kernels.energy import (
     spring_change,
 )
 from cloth_warp.kernels.implicit_types import ControlIn, Substep, Sweeps, contact_clock, moved_to
+from cloth_warp.kernels.membrane import triangle_move_change
 from cloth_warp.kernels.self_collide import pair_members, planar_bounded
 
 from .hierarchy import (
@@ -98,8 +99,9 @@ def _change_stage(k0: int, k1: int):
     """The stage of fractions ``k0 .. k1 - 1`` of ``STEPS`` (``change_vertex``, ``change_rest_vertex``): vertex
     ``local``'s part of the change of the substep's energy when every vertex moves by ``t`` times its share ``e`` of the
     correction, for each of those ``t``, where its world still sweeps and has not yet accepted a larger fraction: its
-    own terms (``own_change``) and those of the springs, limited edges and self-contact pairs it owns (the springs and
-    edges to a later vertex, the pairs whose first member it is, both ends moving); summed per world in fixed point
+    own terms (``own_change``) and those of the springs, membrane triangles, limited edges and self-contact pairs it
+    owns (the springs and edges to a later vertex, the triangles of its corner 0, the pairs whose first member it is,
+    every member moving); summed per world in fixed point
     (exact, so the same in any order) into ``h.change``; with ``k0 = 0`` the slope ``grad . e`` too."""
 
     @wp.func(inline=True)
@@ -110,6 +112,8 @@ def _change_stage(k0: int, k1: int):
             return 0
         own_change(h, m, c, s, world, local, wp.static(k0), wp.static(k1))
         owned_springs_change(h, m, c, s, world, local, wp.static(k0), wp.static(k1))
+        if m.bending.membrane.offsets.shape[0] > 1:
+            owned_triangles_change(h, m, c, s, world, local, wp.static(k0), wp.static(k1))
         if m.limits.edges_per_world > 0:
             owned_edges_change(h, m, c, s, world, local, wp.static(k0), wp.static(k1))
         if m.sc.enabled != 0:
@@ -196,6 +200,25 @@ def owned_springs_change(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, worl
                                            wp.length(x_n[i] - x_n[j]), c.params.material_ke[mat],
                                            c.params.material_kd[mat] * (1.0 / s.dt))  # fmt: skip
                     add_change(h, world, q, change)
+    return 0
+
+
+@wp.func(inline=True)
+def owned_triangles_change(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int, local: int, k0: int, k1: int):
+    """The change of the membrane triangles whose corner 0 is vertex ``local``, every corner moving by its share."""
+    mem = m.bending.membrane
+    inv_h = 1.0 / s.dt
+    for k in range(mem.offsets[local], mem.offsets[local + 1]):
+        if mem.corner[k] == 0:
+            t = mem.tri[k]
+            tv = mem.vertices[t]
+            e0 = h.e[node_index(h, 0, world, tv[0])]
+            e1 = h.e[node_index(h, 0, world, tv[1])]
+            e2 = h.e[node_index(h, 0, world, tv[2])]
+            for q in range(k0, k1):
+                r = step_fraction(q)
+                change = triangle_move_change(mem, c.params, s.x, s.x_n, world, t, inv_h, e0 * r, e1 * r, e2 * r)
+                add_change(h, world, q, change)
     return 0
 
 

@@ -102,6 +102,8 @@ class Hierarchy:
     """The slot of each bending row entry."""
     limit_slot: wp.array[int]
     """The slot of each limited-edge row entry."""
+    membrane_slot: wp.array[int]
+    """The slots of each membrane row entry's two other corners (``2 k``, ``2 k + 1``: corners ``a + 1``, ``a + 2``)."""
     mesh: int
     """1 where level 0 is a mesh cloth's vertices under a grid laid over its rest shape (level 1)."""
     slot_vertex: wp.array2d[int]

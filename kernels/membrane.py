@@ -1,0 +1,339 @@
+"""A mesh material cloth's membrane: an orthotropic constant-strain triangle (St. Venant-Kirchhoff), the material's
+own tensile stiffness ``S`` and shear stiffness ``G`` in its warp and weft directions, with Rayleigh damping.
+
+Each triangle's rest shape in its material frame (``cloth_warp.membrane``) gives ``Dinv``, the inverse of its rest
+edge matrix, so that its deformation gradient is ``F = [x1 - x0, x2 - x0] Dinv = sum_a x_a b_a^T`` (3x2, columns
+``f1, f2``: the warp and weft directions as deformed; ``b_1, b_2`` the rows of ``Dinv``, ``b_0 = -b_1 - b_2``). With
+the Green strain ``eps = (E11, E22, 2 E12)`` and ``D = [[S, G, 0], [G, S, 0], [0, 0, G]]`` (a grid cloth's springs'
+continuum: ``cloth_warp.material``) the energy is ``W = A/2 eps^T D eps`` over the rest area ``A``, the gradient at
+corner ``a`` is ``A F sigma b_a`` (``sigma = D eps`` as the symmetric 2x2 stress), and the Hessian block of corners
+``a, c`` ``A (J_a^T D J_c + (b_a^T sigma b_c) I)``, ``J_a``'s rows ``b_a1 f1, b_a2 f2, b_a1 f2 + b_a2 f1``. The
+stress's negative part is dropped from that last term (the block stays positive semi-definite, as the implicit
+solver's sweeps and multigrid need; the stability estimate's term only grows).
+
+Damping: stiffness-proportional, ``D_kd`` from the material slots' ``kd`` (``beta S``, ``beta G``), on the strain
+rate (explicit) or, in backward Euler's energy, the potential ``A/(2h) (eps - eps_n)^T D_kd (eps - eps_n)`` of the
+strain's change over the substep (as the springs' ``kd / (2h) (l - l_n)^2``).
+"""
+
+import warp as wp
+
+from .params import Params
+
+wp.set_module_options({"enable_backward": False})
+
+
+@wp.struct
+class Membrane:
+    """World 0's membrane triangles, read by every world with its own particle and material offsets, and each
+    vertex's triangles as compressed rows (one-element placeholders, ``offsets`` of length 1, without any)."""
+
+    offsets: wp.array[int]
+    """Row starts of each vertex's triangles, shape (particles_per_world + 1,)."""
+    tri: wp.array[int]
+    """The triangle of each row entry."""
+    corner: wp.array[int]
+    """Which corner (0, 1, 2) of it the vertex is."""
+    vertices: wp.array[wp.vec3i]
+    """Each triangle's vertices (local to the world)."""
+    dinv: wp.array[wp.mat22]
+    """Each triangle's inverse rest edge matrix in its material frame [1/m]."""
+    area: wp.array[float]
+    """Each triangle's rest area [m^2]."""
+    material: wp.array[int]
+    """Each triangle's material slot of ``S`` (local to the world); ``G`` is the next one."""
+
+
+@wp.func
+def corner_weights(dinv: wp.mat22, corner: int):
+    """``b_a``: how corner ``a``'s position enters ``F`` (``F = sum_a x_a b_a^T``)."""
+    if corner == 1:
+        return wp.vec2(dinv[0, 0], dinv[0, 1])
+    if corner == 2:
+        return wp.vec2(dinv[1, 0], dinv[1, 1])
+    return wp.vec2(-dinv[0, 0] - dinv[1, 0], -dinv[0, 1] - dinv[1, 1])
+
+
+@wp.func
+def deformation(x0: wp.vec3, x1: wp.vec3, x2: wp.vec3, dinv: wp.mat22):
+    """``F``'s columns ``(f1, f2)`` of a triangle at ``x0, x1, x2`` (also ``F``'s rate from the velocities)."""
+    d1 = x1 - x0
+    d2 = x2 - x0
+    return d1 * dinv[0, 0] + d2 * dinv[1, 0], d1 * dinv[0, 1] + d2 * dinv[1, 1]
+
+
+@wp.func
+def green_strain(f1: wp.vec3, f2: wp.vec3):
+    """``(E11, E22, 2 E12)`` of ``F = [f1 f2]``."""
+    return wp.vec3(0.5 * (wp.dot(f1, f1) - 1.0), 0.5 * (wp.dot(f2, f2) - 1.0), wp.dot(f1, f2))
+
+
+@wp.func
+def stress(eps: wp.vec3, s: float, g: float):
+    """``D eps`` for tensile stiffness ``s`` and shear stiffness ``g``: ``(sigma11, sigma22, sigma12)``."""
+    return wp.vec3(s * eps[0] + g * eps[1], g * eps[0] + s * eps[1], g * eps[2])
+
+
+@wp.func
+def corner_gradient(f1: wp.vec3, f2: wp.vec3, b: wp.vec2, sigma: wp.vec3):
+    """``F sigma b_a``: the energy's gradient per rest area at the corner of weights ``b``."""
+    return f1 * (sigma[0] * b[0] + sigma[2] * b[1]) + f2 * (sigma[2] * b[0] + sigma[1] * b[1])
+
+
+@wp.func
+def positive_part(sigma: wp.vec3):
+    """The positive semi-definite part of the symmetric stress ``[[s11, s12], [s12, s22]]``."""
+    m = 0.5 * (sigma[0] + sigma[1])
+    r = wp.sqrt(0.25 * (sigma[0] - sigma[1]) * (sigma[0] - sigma[1]) + sigma[2] * sigma[2])
+    full = wp.mat22(sigma[0], sigma[2], sigma[2], sigma[1])
+    if m - r >= 0.0:
+        return full
+    if m + r <= 0.0:
+        return wp.mat22(0.0)
+    high = m + r
+    # The eigenvector of the positive eigenvalue, from the better-conditioned of the matrix's two rows.
+    v = wp.vec2(sigma[2], high - sigma[0])
+    if sigma[0] > sigma[1]:
+        v = wp.vec2(high - sigma[1], sigma[2])
+    return wp.outer(v, v) * (high / wp.max(wp.dot(v, v), 1.0e-30))
+
+
+@wp.func
+def corner_block(f1: wp.vec3, f2: wp.vec3, ba: wp.vec2, bc: wp.vec2, s: float, g: float, sigma_pos: wp.mat22):
+    """The Hessian block of corners ``a, c`` per rest area: ``J_a^T D J_c + (b_a^T sigma+ b_c) I``, ``D`` of
+    tensile ``s`` and shear ``g`` (the stiffness and damping together in backward Euler), ``sigma+`` the stress's
+    positive part."""
+    a0 = f1 * ba[0]
+    a1 = f2 * ba[1]
+    a2 = f2 * ba[0] + f1 * ba[1]
+    c0 = f1 * bc[0]
+    c1 = f2 * bc[1]
+    c2 = f2 * bc[0] + f1 * bc[1]
+    h = (wp.outer(a0, c0) + wp.outer(a1, c1)) * s + (wp.outer(a0, c1) + wp.outer(a1, c0) + wp.outer(a2, c2)) * g
+    return h + wp.identity(n=3, dtype=float) * wp.dot(ba, sigma_pos * bc)
+
+
+@wp.func
+def strain_change(f1: wp.vec3, f2: wp.vec3, d1: wp.vec3, d2: wp.vec3):
+    """The exact change of ``eps`` when ``F``'s columns change by ``d1, d2`` (no cancellation)."""
+    return wp.vec3(
+        wp.dot(f1, d1) + 0.5 * wp.dot(d1, d1),
+        wp.dot(f2, d2) + 0.5 * wp.dot(d2, d2),
+        wp.dot(f1, d2) + wp.dot(d1, f2) + wp.dot(d1, d2),
+    )
+
+
+@wp.func
+def energy_change(f1: wp.vec3, f2: wp.vec3, d1: wp.vec3, d2: wp.vec3, sigma: wp.vec3, s: float, g: float):
+    """A triangle's change of energy and damping potential per rest area when ``F``'s columns change by ``d1, d2``:
+    ``sigma . d + d^T D d / 2``, ``d`` the strain's change (both terms are quadratic in the strain)."""
+    d = strain_change(f1, f2, d1, d2)
+    return wp.dot(sigma, d) + 0.5 * wp.dot(d, stress(d, s, g))
+
+
+@wp.func
+def moduli(params: Params, mat: int):
+    """``(S, G, beta S, beta G)`` of the slot ``mat`` (and the next) of ``params``."""
+    return params.material_ke[mat], params.material_ke[mat + 1], params.material_kd[mat], params.material_kd[mat + 1]
+
+
+@wp.func
+def membrane_force(
+    mem: Membrane,
+    params: Params,
+    q_all: wp.array[wp.vec3],
+    dq_all: wp.array[wp.vec3],
+    p: int,
+    world: int,
+    q: wp.vec3,
+    dq: wp.vec3,
+    inv_dt: float,
+):
+    """The membrane force [N] on particle ``p`` of ``world`` (motion ``q, dq``; the others' from ``q_all, dq_all``,
+    velocities ``dq * inv_dt``): elastic stress and its Rayleigh damping on the strain rate, triangle by triangle."""
+    base = world * params.particles_per_world
+    local = p - base
+    mb = world * params.materials_per_world
+    f = wp.vec3(0.0)
+    for k in range(mem.offsets[local], mem.offsets[local + 1]):
+        t = mem.tri[k]
+        corner = mem.corner[k]
+        tv = mem.vertices[t]
+        x0 = q_all[base + tv[0]]
+        x1 = q_all[base + tv[1]]
+        x2 = q_all[base + tv[2]]
+        v0 = dq_all[base + tv[0]]
+        v1 = dq_all[base + tv[1]]
+        v2 = dq_all[base + tv[2]]
+        if corner == 0:
+            x0 = q
+            v0 = dq
+        elif corner == 1:
+            x1 = q
+            v1 = dq
+        else:
+            x2 = q
+            v2 = dq
+        dinv = mem.dinv[t]
+        f1, f2 = deformation(x0, x1, x2, dinv)
+        r1, r2 = deformation(v0, v1, v2, dinv)
+        rate = wp.vec3(wp.dot(f1, r1), wp.dot(f2, r2), wp.dot(f1, r2) + wp.dot(r1, f2)) * inv_dt
+        s, g, sd, gd = moduli(params, mb + mem.material[t])
+        sigma = stress(green_strain(f1, f2), s, g) + stress(rate, sd, gd)
+        f -= corner_gradient(f1, f2, corner_weights(dinv, corner), sigma) * mem.area[t]
+    return f
+
+
+@wp.func
+def triangle_state(
+    mem: Membrane,
+    params: Params,
+    x: wp.array[wp.vec3],
+    x_n: wp.array[wp.vec3],
+    base: int,
+    mb: int,
+    t: int,
+    inv_h: float,
+):
+    """Triangle ``t`` in a backward Euler substep at the iterate ``x`` (start ``x_n``): ``(f1, f2, sigma, s, g)``,
+    the stress of its energy and damping potential together, and the moduli of their Hessian (``S + beta S / h``,
+    ``G + beta G / h``)."""
+    tv = mem.vertices[t]
+    dinv = mem.dinv[t]
+    f1, f2 = deformation(x[base + tv[0]], x[base + tv[1]], x[base + tv[2]], dinv)
+    n1, n2 = deformation(x_n[base + tv[0]], x_n[base + tv[1]], x_n[base + tv[2]], dinv)
+    eps = green_strain(f1, f2)
+    s, g, sd, gd = moduli(params, mb + mem.material[t])
+    sigma = stress(eps, s, g) + stress(eps - green_strain(n1, n2), sd * inv_h, gd * inv_h)
+    return f1, f2, sigma, s + sd * inv_h, g + gd * inv_h
+
+
+@wp.func
+def membrane_vertex(
+    mem: Membrane, params: Params, x: wp.array[wp.vec3], x_n: wp.array[wp.vec3], world: int, local: int, inv_h: float
+):
+    """Gradient and (positive semi-definite) Hessian block of vertex ``local``'s membrane terms in a substep."""
+    base = world * params.particles_per_world
+    mb = world * params.materials_per_world
+    g = wp.vec3(0.0)
+    hess = wp.mat33(0.0)
+    for k in range(mem.offsets[local], mem.offsets[local + 1]):
+        t = mem.tri[k]
+        f1, f2, sigma, s, gs = triangle_state(mem, params, x, x_n, base, mb, t, inv_h)
+        b = corner_weights(mem.dinv[t], mem.corner[k])
+        area = mem.area[t]
+        g += corner_gradient(f1, f2, b, sigma) * area
+        hess += corner_block(f1, f2, b, b, s, gs, positive_part(sigma)) * area
+    return g, hess
+
+
+@wp.func
+def membrane_change(
+    mem: Membrane,
+    params: Params,
+    x: wp.array[wp.vec3],
+    x_n: wp.array[wp.vec3],
+    world: int,
+    local: int,
+    inv_h: float,
+    step: wp.vec3,
+):
+    """The change of vertex ``local``'s membrane terms when it moves by ``step``: per triangle
+    ``A (sigma . d + d^T D d / 2)``, ``d`` the strain's exact change (energy and damping potential are quadratic in
+    the strain)."""
+    base = world * params.particles_per_world
+    mb = world * params.materials_per_world
+    change = float(0.0)  # noqa: UP018 - a Warp variable the loop changes, not a constant
+    for k in range(mem.offsets[local], mem.offsets[local + 1]):
+        t = mem.tri[k]
+        f1, f2, sigma, s, gs = triangle_state(mem, params, x, x_n, base, mb, t, inv_h)
+        b = corner_weights(mem.dinv[t], mem.corner[k])
+        change += energy_change(f1, f2, step * b[0], step * b[1], sigma, s, gs) * mem.area[t]
+    return change
+
+
+@wp.func
+def membrane_coupling(
+    mem: Membrane, params: Params, x: wp.array[wp.vec3], x_n: wp.array[wp.vec3], world: int, k: int, inv_h: float
+):
+    """Row entry ``k``'s triangle seen from its vertex ``a``: the Hessian blocks ``(H_ab, H_ac)`` coupling it to the
+    triangle's next two corners ``b = a + 1``, ``c = a + 2`` (mod 3), and their vertices (local)."""
+    base = world * params.particles_per_world
+    mb = world * params.materials_per_world
+    t = mem.tri[k]
+    a = mem.corner[k]
+    f1, f2, sigma, s, gs = triangle_state(mem, params, x, x_n, base, mb, t, inv_h)
+    dinv = mem.dinv[t]
+    ba = corner_weights(dinv, a)
+    pos = positive_part(sigma)
+    area = mem.area[t]
+    hb = corner_block(f1, f2, ba, corner_weights(dinv, (a + 1) % 3), s, gs, pos) * area
+    hc = corner_block(f1, f2, ba, corner_weights(dinv, (a + 2) % 3), s, gs, pos) * area
+    tv = mem.vertices[t]
+    return hb, hc, tv[(a + 1) % 3], tv[(a + 2) % 3]
+
+
+@wp.func
+def triangle_move_change(
+    mem: Membrane,
+    params: Params,
+    x: wp.array[wp.vec3],
+    x_n: wp.array[wp.vec3],
+    world: int,
+    t: int,
+    inv_h: float,
+    e0: wp.vec3,
+    e1: wp.vec3,
+    e2: wp.vec3,
+):
+    """The change of triangle ``t``'s terms when its corners move by ``e0, e1, e2``."""
+    base = world * params.particles_per_world
+    mb = world * params.materials_per_world
+    f1, f2, sigma, s, gs = triangle_state(mem, params, x, x_n, base, mb, t, inv_h)
+    d1, d2 = deformation(e0, e1, e2, mem.dinv[t])
+    return energy_change(f1, f2, d1, d2, sigma, s, gs) * mem.area[t]
+
+
+@wp.kernel
+def apply_membrane_operator(
+    # Model:
+    mem: Membrane,
+    triangles_per_world: int,
+    particles_per_world: int,
+    materials_per_world: int,
+    ke: wp.array[float],
+    kd: wp.array[float],
+    particle_sqrt_inv_mass: wp.array[float],
+    particle_q: wp.array[wp.vec3],
+    # In:
+    a: float,
+    b: float,
+    x: wp.array[wp.vec3],
+    # Out:
+    y: wp.array[wp.vec3],
+):
+    """y += W^1/2 (a K + b C) W^1/2 x for the membrane triangles linearised about ``particle_q`` (one thread a
+    triangle of a world): ``K``'s blocks ``corner_block`` with the elastic stress' positive part, ``C``'s the damping
+    moduli's ``J^T D_kd J``."""
+    tid = wp.tid()
+    world = tid // triangles_per_world
+    t = tid - world * triangles_per_world
+    base = world * particles_per_world
+    mat = world * materials_per_world + mem.material[t]
+    tv = mem.vertices[t]
+    dinv = mem.dinv[t]
+    f1, f2 = deformation(particle_q[base + tv[0]], particle_q[base + tv[1]], particle_q[base + tv[2]], dinv)
+    sigma_pos = positive_part(stress(green_strain(f1, f2), ke[mat], ke[mat + 1])) * a
+    s = a * ke[mat] + b * kd[mat]
+    g = a * ke[mat + 1] + b * kd[mat + 1]
+    area = mem.area[t]
+    for i in range(3):
+        bi = corner_weights(dinv, i)
+        acc = wp.vec3(0.0)
+        for j in range(3):
+            pj = base + tv[j]
+            acc += corner_block(f1, f2, bi, corner_weights(dinv, j), s, g, sigma_pos) * (
+                x[pj] * particle_sqrt_inv_mass[pj]
+            )
+        pi = base + tv[i]
+        wp.atomic_add(y, pi, acc * (area * particle_sqrt_inv_mass[pi]))

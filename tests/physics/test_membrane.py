@@ -1,0 +1,218 @@
+"""A mesh material cloth's membrane (``kernels/membrane.py``) against physics computed here, outside the code: the
+forces are the negative gradient of the orthotropic St. Venant-Kirchhoff energy (written below in float64 numpy,
+differentiated by central differences); a homogeneous strain of any triangulation gives the material's tensile
+stiffness S and shear stiffness G exactly (virtual work); the stability estimate sees the membrane; and the implicit
+integrator's step is the dense backward Euler step of the same energy."""
+
+import numpy as np
+import pytest
+from helpers import model_of
+
+from cloth_warp import Cloth, Material, Simulator
+from cloth_warp.solvers.verlet import AtomicSolver
+from cloth_warp.stability import analyze
+
+FABRIC = Material(density=0.2, stretch_stiffness=300.0, shear_stiffness=12.0, bending_stiffness=2e-4, damping=0.0)
+
+
+def _flat_mesh(n=5, size=0.4, seed=0, y=1.0):
+    """A flat n x n mesh in the x-z plane (the material's warp along x, weft along z), its interior vertices moved
+    off the grid and its cells' diagonals chosen at random: no two triangles alike."""
+    rng = np.random.default_rng(seed)
+    h = size / (n - 1)
+    i, j = np.meshgrid(np.arange(n), np.arange(n), indexing="xy")
+    x = np.stack([i.ravel() * h, np.full(n * n, y), j.ravel() * h], 1)
+    inner = (i.ravel() > 0) & (i.ravel() < n - 1) & (j.ravel() > 0) & (j.ravel() < n - 1)
+    x[inner, 0] += rng.uniform(-0.25, 0.25, inner.sum()) * h
+    x[inner, 2] += rng.uniform(-0.25, 0.25, inner.sum()) * h
+    faces = []
+    for b in range(n - 1):
+        for a in range(n - 1):
+            p, q, r, e = b * n + a, b * n + a + 1, (b + 1) * n + a + 1, (b + 1) * n + a
+            faces += [(p, q, r), (p, r, e)] if rng.random() < 0.5 else [(p, q, e), (q, r, e)]
+    return x, np.array(faces)
+
+
+def _energy(x, x0, faces, s, g):
+    """The membrane's energy [J]: sum over triangles of A/2 eps^T D eps, the Green strain in the rest x-z frame,
+    D = [[s, g, 0], [g, s, 0], [0, 0, g]]."""
+    f = faces
+    dm = np.stack([x0[f[:, 1]] - x0[f[:, 0]], x0[f[:, 2]] - x0[f[:, 0]]], 2)[:, [0, 2], :]  # (t, 2, 2) in (x, z)
+    area = 0.5 * np.abs(np.linalg.det(dm))
+    ds = np.stack([x[f[:, 1]] - x[f[:, 0]], x[f[:, 2]] - x[f[:, 0]]], 2)  # (t, 3, 2)
+    big_f = ds @ np.linalg.inv(dm)
+    c = np.einsum("tki,tkj->tij", big_f, big_f)
+    e11, e22, g12 = 0.5 * (c[:, 0, 0] - 1.0), 0.5 * (c[:, 1, 1] - 1.0), c[:, 0, 1]
+    return float(np.sum(0.5 * area * (s * (e11**2 + e22**2) + 2.0 * g * e11 * e22 + g * g12**2)))
+
+
+def _membrane_forces(model, positions, solver=AtomicSolver):
+    """The explicit solver's forces at ``positions`` (at rest velocity), the bending operator switched off."""
+    control = model.control()
+    control.bend_ke_host[:] = 0.0
+    control.bend_kd_host[:] = 0.0
+    control.upload()
+    state = model.state()
+    state.particle_q.assign(positions.astype(np.float32))
+    return solver(model, control).forces(state, 1e-3).astype(np.float64)
+
+
+def _mesh_model(x, faces, material=FABRIC, pin=None):
+    cloth = Cloth(name="panel", vertices=x, faces=faces, material=material, pin=pin or [])
+    return model_of([cloth], "cpu")
+
+
+def test_forces_are_the_negative_gradient_of_the_orthotropic_energy():
+    """At a large, non-homogeneous 3D deformation (stretch, shear, compression, a fold), each vertex's force is
+    ``-dW/dx`` of the energy above, by central differences in float64. 2e-4 of the largest force: float32 kernels."""
+    x0, faces = _flat_mesh()
+    rng = np.random.default_rng(1)
+    u, w = x0[:, 0], x0[:, 2]
+    x = np.stack([1.1 * u + 0.2 * w, 1.0 + 0.3 * np.sin(6.0 * u) * w, 0.15 * u + 0.85 * w], 1)
+    x += rng.normal(0.0, 0.005, x.shape)
+    model = _mesh_model(x0, faces)
+    s, g = FABRIC.stretch_stiffness, FABRIC.shear_stiffness
+    grad = np.zeros_like(x)
+    step = 1e-6
+    for k in range(x.size):
+        e = np.zeros(x.size)
+        e[k] = step
+        e = e.reshape(x.shape)
+        grad.flat[k] = (_energy(x + e, x0, faces, s, g) - _energy(x - e, x0, faces, s, g)) / (2 * step)
+    f = _membrane_forces(model, x)
+    assert np.abs(f + grad).max() <= 2e-4 * np.abs(grad).max()
+    # The other explicit methods integrate the same forces: one step from rest without gravity moves each vertex by
+    # (f / m) dt^2.
+    dt = 1e-4
+    state = model.state()
+    state.particle_q.assign(x.astype(np.float32))
+    for method in ("gather", "serial"):
+        sim = Simulator(model, fps=1.0 / dt, substeps=1, gravity=(0.0, 0.0, 0.0), allow_unstable=True, method=method)
+        sim.control.bend_ke_host[:] = 0.0
+        sim.control.upload()
+        out = model.state()
+        sim.solver.step(state, out, sim.control, sim.contacts, dt)
+        moved = out.particle_dq.numpy().astype(np.float64) / (dt * dt) / model.default_inv_mass[:, None]
+        assert np.abs(moved + grad).max() <= 2e-3 * np.abs(grad).max(), method
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+@pytest.mark.parametrize("plane", ["xz", "xy"])
+def test_a_homogeneous_strain_gives_the_materials_s_and_g(seed, plane):
+    """Any triangulation under a homogeneous strain: the virtual work of the forces, ``-sum f . dx/dt``, is the
+    energy's rate ``A dW/dt`` of the continuum, for uniaxial strain along the warp (lateral held: ``S E11 (1 + e)``),
+    along the weft, and shear (``G gamma``, to ``S gamma^2 / 2 G``). ``plane = "xy"``: the panel hanging vertical
+    (its warp still along x, its weft along y). 1e-4 relative: float32 forces of a strain of 1e-3."""
+    x0, faces = _flat_mesh(seed=seed)
+    if plane == "xy":
+        x0 = x0[:, [0, 2, 1]]
+    model = _mesh_model(x0, faces)
+    s, g = FABRIC.stretch_stiffness, FABRIC.shear_stiffness
+    area = 0.4 * 0.4
+    a, b = (0, 2) if plane == "xz" else (0, 1)
+    eps = 1e-3
+    for along in (a, b):
+        x = x0.copy()
+        x[:, along] = x0[:, along] * (1.0 + eps)
+        rate = np.zeros_like(x0)
+        rate[:, along] = x0[:, along]
+        work = -np.sum(_membrane_forces(model, x) * rate)
+        e11 = eps + 0.5 * eps**2
+        assert work == pytest.approx(area * s * e11 * (1.0 + eps), rel=1e-4)
+    x = x0.copy()
+    x[:, a] += eps * x0[:, b]
+    rate = np.zeros_like(x0)
+    rate[:, a] = x0[:, b]
+    work = -np.sum(_membrane_forces(model, x) * rate)
+    assert work == pytest.approx(area * g * eps, rel=1e-3)
+
+
+def test_the_stability_limit_sees_the_membrane():
+    """The explicit limit of a mesh material cloth falls as ``1 / sqrt(S)`` (its membrane sets it): four times S,
+    half the step, within 10% (the bending operator's and the estimate's share)."""
+    x0, faces = _flat_mesh(n=6)
+    soft = analyze(_mesh_model(x0, faces, FABRIC), 1.0 / 60.0).h_max
+    stiff = analyze(_mesh_model(x0, faces, FABRIC.replace(stretch_stiffness=1200.0)), 1.0 / 60.0).h_max
+    assert stiff / soft == pytest.approx(0.5, rel=0.1)
+
+
+def _membrane_gradient(x, x0, x_n, faces, s, g, beta_h):
+    """The gradient of the membrane's energy plus its damping potential ``beta / h`` times the same form in the
+    strain's change from ``x_n`` (float64 numpy, analytic: corner ``a``'s is ``A F sigma b_a``)."""
+    f = faces
+    dm = np.stack([x0[f[:, 1]] - x0[f[:, 0]], x0[f[:, 2]] - x0[f[:, 0]]], 2)[:, [0, 2], :]
+    dm_inv = np.linalg.inv(dm)
+    area = 0.5 * np.abs(np.linalg.det(dm))
+
+    def strain(p):
+        big_f = np.stack([p[f[:, 1]] - p[f[:, 0]], p[f[:, 2]] - p[f[:, 0]]], 2) @ dm_inv
+        c = np.einsum("tki,tkj->tij", big_f, big_f)
+        return big_f, np.stack([0.5 * (c[:, 0, 0] - 1.0), 0.5 * (c[:, 1, 1] - 1.0), c[:, 0, 1]], 1)
+
+    big_f, eps = strain(x)
+    e = eps + beta_h * (eps - strain(x_n)[1])
+    s11, s22, s12 = s * e[:, 0] + g * e[:, 1], g * e[:, 0] + s * e[:, 1], g * e[:, 2]
+    stress = np.stack([np.stack([s11, s12], 1), np.stack([s12, s22], 1)], 1)
+    corner = area[:, None, None] * (big_f @ stress @ np.transpose(dm_inv, (0, 2, 1)))  # (t, 3, 2): corners 1, 2
+    grad = np.zeros_like(x)
+    np.add.at(grad, f[:, 1], corner[:, :, 0])
+    np.add.at(grad, f[:, 2], corner[:, :, 1])
+    np.add.at(grad, f[:, 0], -corner[:, :, 0] - corner[:, :, 1])
+    return grad
+
+
+def _dense_step(model, x0, faces, dq, h, material):
+    """One backward Euler step by Newton's method on the dense system ``M (x - y) / h^2 + grad = 0`` (finite-
+    difference Jacobian of the analytic gradient), pinned vertices held."""
+    free = model.default_inv_mass > 0
+    mass = np.where(free, 1.0 / np.where(free, model.default_inv_mass, 1.0), 0.0).astype(np.float64)
+    x_n = model.initial_q.astype(np.float64)
+    y = x_n + dq + np.array([0.0, -9.81, 0.0]) * h * h
+    y[~free] = x_n[~free]
+    s, g, beta_h = material.stretch_stiffness, material.shear_stiffness, material.damping / h
+
+    def residual(x):
+        r = mass[:, None] / h**2 * (x - y) + _membrane_gradient(x, x0, x_n, faces, s, g, beta_h)
+        r[~free] = 0.0
+        return r.ravel()
+
+    x = y.copy()
+    fixed = np.repeat(~free, 3)
+    for _ in range(30):
+        r = residual(x)
+        if np.abs(r).max() < 1e-11:
+            break
+        jac = np.zeros((r.size, r.size))
+        for k in range(r.size):
+            e = np.zeros(r.size)
+            e[k] = 1e-7
+            jac[:, k] = (residual(x + e.reshape(-1, 3)) - residual(x - e.reshape(-1, 3))) / 2e-7
+        jac[fixed, :] = 0.0
+        jac[:, fixed] = 0.0
+        jac[fixed, fixed] = 1.0
+        x = x - np.linalg.solve(jac, r).reshape(-1, 3)
+    return x
+
+
+def test_implicit_step_is_the_dense_backward_euler_step():
+    """One implicit step of a cotton-like panel (S / G = 250, damped) falling from a moving start, two corners
+    pinned, against the dense Newton solve above: within 2e-5 m of a motion of over 1 cm at tolerance 1e-4 (measured
+    1.5e-5; 4.3e-6 at 1e-5, float32's floor), through the grid over the mesh."""
+    cotton = Material(density=0.125, stretch_stiffness=7380.0, shear_stiffness=29.2, bending_stiffness=1e-12,
+                      damping=0.002)  # fmt: skip
+    x0, faces = _flat_mesh(n=6, size=0.3)
+    model = _mesh_model(x0, faces, cotton, pin=[[0], [5]])
+    dq = np.zeros_like(model.initial_q)
+    dq[:, 1] = -0.01
+    dq[:, 0] = 0.004 * model.initial_q[:, 2]
+    dq[model.pinned] = 0.0
+    h = 1.0 / 60.0
+    ref = _dense_step(model, x0, faces, dq.astype(np.float64), h, cotton)
+    assert np.abs(ref - model.initial_q).max() > 0.01
+    sim = Simulator(model, fps=60.0, substeps=1, integrator="implicit", tolerance=1e-4, iterations=5000)
+    assert sim.solver.multigrid.mesh
+    sim.states[0].particle_dq.assign(dq.astype(np.float32))
+    sim.step()
+    c = sim.convergence()
+    assert c.capped == 0 and c.last_residual <= 1e-4
+    assert np.abs(sim.positions() - ref).max() < 2e-5
