@@ -14,9 +14,9 @@ measurement of fabric drape", J. Text. Inst. 59). Here, with the package's publi
 - The specimen is a triangle mesh (``cw.Cloth(vertices=..., faces=..., material=preset)``) of concentric rings,
   ``--cells`` across the diameter (ring spacing ``h = 30 cm / cells``, ring ``k`` of ``6 k`` vertices: nearly
   equilateral triangles, side about ``h``), each ring turned by a random phase (seed 0) so that the mesh has no
-  six-fold symmetry of its own to impose on the folds. Edge springs of such a mesh are close to isotropic
-  (Poisson ratio 1/3, README "Materials"); nothing else breaks the symmetry, so the folds start from the mesh's
-  irregularity, as a real specimen's start from its own.
+  six-fold symmetry of its own to impose on the folds. Its membrane is the orthotropic triangle of README
+  "Materials" (warp along x, weft along z: stiff along both, soft in shear, so its bias directions drape most, as
+  a woven specimen's do); the folds start from that and from the mesh's irregularity.
 - The clamp: every vertex within 9 cm of the centre is pinned (the two discs hold that area flat). The specimen
   starts flat, horizontal and at rest, and falls under gravity with air drag ``--drag`` [1/s] (``Simulation.drag``)
   until settled: checked every ``CHECK_SECONDS``, the largest distance a particle moved in the last frame, times
@@ -232,20 +232,24 @@ def _geometry():
 
 
 def energies(q, start, faces, material) -> dict:
-    """The drape's energy against the flat specimen [mJ]: gravity (lumped masses), membrane (the mesh's edge
-    springs, ``ke = S * mesh_edge_factors``) and bending (the mesh's hinge operator), with the package's own numpy
-    forms of what the simulator builds (``cloth_warp.material``, ``cloth_warp.bending``). Which of two settled
-    drapes lies lower."""
+    """The drape's energy against the flat specimen [mJ]: gravity (lumped masses), membrane (the triangles'
+    orthotropic St. Venant-Kirchhoff energy in their material frames, ``cloth_warp.membrane``) and bending (the mesh's
+    hinge operator), with numpy forms of what the simulator builds (``cloth_warp.material``, ``cloth_warp.bending``).
+    Which of two settled drapes lies lower."""
     from cloth_warp.bending import mesh_bending_operator, operator_energy
-    from cloth_warp.material import Material, lumped_masses, mesh_edge_factors
+    from cloth_warp.material import Material, lumped_masses
+    from cloth_warp.membrane import rest_frames
 
     m = Material(preset=material) if isinstance(material, str) else material
     q, x0 = np.asarray(q, np.float64), np.asarray(start, np.float64)
-    edges = edges_of(faces)
-    rest = np.linalg.norm(x0[edges[:, 0]] - x0[edges[:, 1]], axis=1)
-    length = np.linalg.norm(q[edges[:, 0]] - q[edges[:, 1]], axis=1)
+    f = np.asarray(faces, np.int64)
     gravity = float(np.sum(lumped_masses(x0, faces, m.density) * 9.8 * (q[:, 1] - x0[:, 1])))
-    membrane = float(0.5 * np.sum(m.stretch_stiffness * mesh_edge_factors(x0, faces, edges) * (length - rest) ** 2))
+    dinv, area = rest_frames(x0, f)
+    big_f = np.stack([q[f[:, 1]] - q[f[:, 0]], q[f[:, 2]] - q[f[:, 0]]], 2) @ dinv
+    c = np.einsum("tki,tkj->tij", big_f, big_f)
+    e11, e22, g12 = 0.5 * (c[:, 0, 0] - 1.0), 0.5 * (c[:, 1, 1] - 1.0), c[:, 0, 1]
+    s, g = m.stretch_stiffness, m.shear_stiffness
+    membrane = float(np.sum(0.5 * area * (s * (e11**2 + e22**2) + 2.0 * g * e11 * e22 + g * g12**2)))
     bending = float(operator_energy(q, *mesh_bending_operator(x0, faces), m.bending_stiffness))
     parts = {"gravity": gravity, "membrane": membrane, "bending": bending}
     return {k: v * 1e3 for k, v in {**parts, "total": sum(parts.values())}.items()}

@@ -15,10 +15,12 @@ The conversion (derivations in the README, "Materials"):
   ``1/2 (ke_stretch + ke_shear) eps^2`` in uniaxial strain and ``1/2 ke_shear gamma^2`` in shear, so
   ``ke_shear = G`` and ``ke_stretch = S - G`` (which needs ``S >= G``: fabrics have ``G`` a few percent of
   ``S``). No bend springs: bending is the quadratic operator of :mod:`cloth_warp.bending`.
-- Mesh cloths: edge springs only, ``ke_e = 8/9 S sum_{T on e} A_T / |e|^2`` (Van Gelder 1998's form, scaled so
-  that an equilateral mesh has uniaxial stiffness ``S``). An edge-spring mesh is isotropic with Poisson ratio
-  1/3, so its shear stiffness is ``S / 3`` whatever ``G`` says (:func:`mesh_shear_stiffness`).
-- Damping: ``kd = beta * ke`` for every spring, ``beta * B`` for bending.
+- Mesh cloths: an orthotropic triangle membrane (``cloth_warp.membrane``, ``kernels/membrane.py``): each triangle's
+  St. Venant-Kirchhoff energy ``A/2 eps^T D eps`` with ``D = [[S, G, 0], [G, S, 0], [0, 0, G]]``, the grid springs'
+  continuum, in the triangle's warp (world x projected on it) and weft directions: tensile stiffness ``S`` and shear
+  stiffness ``G`` exactly, on any triangulation. Its edges are listed as springs without stiffness: the solvers'
+  topology and the strain bounds' edges.
+- Damping: ``kd = beta * ke`` for every spring and the membrane's moduli, ``beta * B`` for bending.
 
 Presets: only where a published measurement backs every number (``docs/fabric_data.md`` has the sources, the
 conversions and how far each value can be trusted). A preset with a quantity that has no source (denim's
@@ -141,60 +143,13 @@ def grid_spring_stiffness(material: Material) -> tuple[float, float]:
     return material.stretch_stiffness - material.shear_stiffness, material.shear_stiffness
 
 
-def mesh_edge_factors(vertices: np.ndarray, faces: np.ndarray, edges: np.ndarray) -> np.ndarray:
-    """``8/9 sum_{T on e} A_T / |e|^2`` per edge (dimensionless): ``ke_e = S * factor``."""
-    v = np.asarray(vertices, np.float64)
-    f = np.asarray(faces, np.int64)
-    area = 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
-    tri_edges = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
-    tri_area = np.tile(area, 3)
-    key = np.sort(np.asarray(edges, np.int64), axis=1)
-    n = len(v)
-    codes = key[:, 0] * n + key[:, 1]
-    order = np.argsort(codes)
-    where = np.searchsorted(codes[order], tri_edges[:, 0] * n + tri_edges[:, 1])
-    sums = np.zeros(len(key))
-    np.add.at(sums, order[where], tri_area)
-    length2 = np.sum((v[key[:, 0]] - v[key[:, 1]]) ** 2, axis=1)
-    return 8.0 / 9.0 * sums / length2
-
-
-def mesh_shear_stiffness(material: Material) -> float:
-    """The shear stiffness [N/m] an edge-spring mesh of ``material`` actually has: ``S / 3``."""
-    return material.stretch_stiffness / 3.0
-
-
-MESH_SHEAR_NOTE = 2.0
-"""A mesh cloth whose edge springs are more than this many times stiffer in shear than its material is reported."""
-
-
-def mesh_shear_note(name: str, materials: list) -> str | None:
-    """A line for the run's notes when a mesh cloth made of ``materials`` (one per batch copy) is much stiffer in
-    shear than its material in some copy (:func:`mesh_shear_stiffness`: ``S / 3``, whatever ``G`` says), else None."""
-    ratios = [mesh_shear_stiffness(m) / m.shear_stiffness for m in materials]
-    over = [r for r in ratios if r > MESH_SHEAR_NOTE]
-    if not over:
-        return None
-    why = "(a mesh has no shear springs; a grid cloth has G exactly)"
-    if len(materials) == 1:
-        m = materials[0]
-        return (
-            f"mesh cloth {name!r}: its edge springs' shear stiffness is S / 3 = {mesh_shear_stiffness(m):.3g} N/m, "
-            f"{over[0]:.0f}x the material's {m.shear_stiffness:.3g} N/m {why}"
-        )
-    return (
-        f"mesh cloth {name!r}: its edge springs' shear stiffness is S / 3, more than {MESH_SHEAR_NOTE:g}x the "
-        f"material's G in {len(over)} of {len(materials)} copies (up to {max(over):.0f}x) {why}"
-    )
-
-
 # What each material slot's stiffness is made of: ke = factor * modulus, the modulus one of these.
 TENSION, SHEAR_MODULUS, MEMBRANE, NONE = 0, 1, 2, 3
 
 
 def slot_stiffness(material, moduli: np.ndarray, factors: np.ndarray) -> np.ndarray:
-    """The spring stiffness [N/m] of each material slot: ``factor * modulus`` (tension ``S - G``, shear ``G``,
-    membrane ``S``, or none)."""
+    """The stiffness [N/m] of each material slot: ``factor * modulus`` (tension ``S - G``, shear ``G``, the
+    membrane's ``S``, or none)."""
     tension, shear = grid_spring_stiffness(material)
     values = np.array([tension, shear, material.stretch_stiffness, 0.0])
     return factors * values[moduli]

@@ -23,7 +23,6 @@ from .errors import SceneError, SimulationError
 from .forces import AERO_DEFAULTS
 from .kernels import guard, linalg, mesh_query
 from .kernels.guard import launch_find_bad_particle
-from .material import mesh_shear_note
 from .model import SPRING_KINDS, Model, set_per_world
 from .results import SimulatorResults
 from .scene import Scene
@@ -273,17 +272,9 @@ class Simulator(SimulatorResults):
         return (self.notes() if notes else []) + ([self._redo_warning()] if self.redone else []) + reported
 
     def notes(self) -> list[str]:
-        """What the model as built cannot give of what the scene asked, known before the run: a mesh cloth much
-        stiffer in shear than its material (in any batch copy, as the copies' materials are now), and the
-        solver's own (a flat mesh cloth without a useful coarse grid)."""
-        cloths = self.model.cloths
-        worlds = self.control.materials
-        notes = [
-            mesh_shear_note(c.name, [w[k] for w in worlds])
-            for k, c in enumerate(cloths)
-            if c.material is not None and c.resolution is None
-        ]
-        return [n for n in notes if n] + list(getattr(self.solver, "notes", ()))
+        """What the model as built cannot give of what the scene asked, known before the run: the solver's own (a
+        flat mesh cloth without a useful coarse grid)."""
+        return list(getattr(self.solver, "notes", ()))
 
     def convergence(self):
         """How the implicit solve converged so far (:class:`cloth_warp.solvers.implicit.Convergence`: substeps,

@@ -510,30 +510,3 @@ def test_presets_are_the_documented_measurements():
         for name, entry in namespace["FABRIC_PRESETS"].items()
     }
     assert documented == PRESETS
-
-
-def test_a_mesh_cloth_much_stiffer_in_shear_than_its_material_is_reported():
-    """An edge-spring mesh's shear stiffness is S / 3 whatever G says (``material.mesh_shear_stiffness``): a cotton
-    mesh (G 29.2 N/m against 2460) says so in the run's notes and warnings, naming the cloth and both figures; a mesh
-    at just under twice its G, and a cotton grid (which has G exactly), say nothing; in a batch the note follows the
-    copies' materials as they are now (``set`` and per-copy values), saying in how many it holds."""
-    vertices = np.array([[0.0, 1.0, 0.0], [0.3, 1.0, 0.0], [0.0, 1.0, 0.3], [0.3, 1.0, 0.3]])
-    faces = np.array([[0, 1, 3], [0, 3, 2]])
-
-    def mesh(material):
-        return Cloth(name="panel", vertices=vertices, faces=faces, material=material, pin=[[0]])
-
-    sim = _sim([mesh(Material(preset="cotton"))])
-    (note,) = sim.notes()
-    assert note.startswith("mesh cloth 'panel': ") and "S / 3 = 2.46e+03 N/m, 84x the material's 29.2 N/m" in note
-    assert sim.warnings() == [note]
-    below = Material(density=0.15, stretch_stiffness=300.0, shear_stiffness=50.5, bending_stiffness=1e-5)  # 1.98x
-    assert _sim([mesh(below)]).warnings() == []
-    assert _sim([_material_cloth(preset="cotton")]).warnings() == []
-    batch = _sim([mesh(below)], worlds=3)
-    assert batch.notes() == []
-    batch.set("cloth.panel.material.shear_stiffness", 10.0, world=1)  # 10x in copy 1
-    (note,) = batch.notes()
-    assert "more than 2x the material's G in 1 of 3 copies (up to 10x)" in note
-    batch.set("cloth.panel.material.shear_stiffness", 100.0)  # every copy at S / 3
-    assert batch.notes() == []

@@ -454,19 +454,21 @@ def test_progress_counts_whole_frames():
     bar.close()
 
 
-def test_a_batch_note_is_said_once_before_the_run(tmp_path):
-    """What the model cannot give of the scene (a cotton mesh 84x stiffer in shear than its material, in 2 of its 4
-    copies: the others vary G up to S / 3) is the whole batch's: said before the run (``on_start``), once, as the
-    single run's ``Simulator.notes()`` says it, however the copies are split (3 shards, 2 + 1 + 1)."""
-    vertices = np.array([[0.0, 1.0, 0.0], [0.3, 1.0, 0.0], [0.0, 1.0, 0.3], [0.3, 1.0, 0.3]])
+def test_a_solver_note_is_said_once_however_the_batch_is_split(tmp_path):
+    """A note of the solver (a flat fan whose hub has 30 neighbours, more than the implicit solve's coarse stencil
+    takes) is what the single run's ``Simulator.notes()`` says, and the sharded run's warnings say it once, as it is,
+    however the copies are split (3 shards, 2 + 1 + 1), not once a shard."""
+    a = 2.0 * np.pi * np.arange(30) / 30
+    vertices = np.concatenate([[[0.0, 1.0, 0.0]], np.stack([0.1 * np.cos(a), 1.0 + 0.0 * a, 0.1 * np.sin(a)], 1)])
+    faces = [[0, 1 + k, 1 + (k + 1) % 30] for k in range(30)]
+    fan = cw.Cloth(name="fan", vertices=vertices, faces=faces, stretch=cw.Springs(ke=3000.0, kd=1.0), pin=[[16]],
+                   mass=0.1)  # fmt: skip
     scene = cw.Scene(
-        simulation=cw.Simulation(fps=60, frames=2),
-        cloths=[cw.Cloth(name="panel", vertices=vertices, faces=[[0, 1, 3], [0, 3, 2]], material="cotton", pin=[[0]])],
-        batch=cw.Batch(count=4, vary={"cloth.panel.material.shear_stiffness": [29.2, 2460.0, 29.2, 2460.0]}),
+        simulation=cw.Simulation(fps=60, frames=2, integrator="implicit"),
+        cloths=[fan],
+        batch=cw.Batch(count=4, vary={"cloth.fan.stretch.ke": [1000.0, 2000.0, 3000.0, 4000.0]}),
     )
     (note,) = cw.Simulator.from_scene(scene, device="cpu").notes()
-    assert "in 2 of 4 copies (up to 84x)" in note
-    said = []
-    out = tmp_path / "run.usdc"
-    result = run_sharded(scene, out, shards=3, devices="cpu,cpu", on_start=lambda _s, w: said.extend(w))
-    assert said == [note] and result.warnings == [note]
+    assert note.startswith("mesh cloth 'fan': vertex 0 is coupled to 30 vertices")
+    result = run_sharded(scene, tmp_path / "run.usdc", shards=3, devices="cpu,cpu")
+    assert result.warnings == [note]

@@ -18,7 +18,7 @@ from cloth_warp.simulator import resolve_device
 from cloth_warp.usd import check_output_path, partial_path
 
 from .local import LocalRunner
-from .plan import Shard, batch_notes, batch_substeps, split
+from .plan import Shard, batch_substeps, split
 from .ray_runner import RayRunner
 from .usd_layers import compose, name_clip_set
 from .worker import FAULT_ENV, ShardJob, check_main_guard, run_shard, stitch_abandoned
@@ -216,8 +216,7 @@ def _runner(scene, *, ray, devices, device, shards, max_retries, verbose):
 
 def _shard_notes(results: list[dict]) -> list[str]:
     """The shards' solvers' notes (``Simulator.notes`` of the solver: a mesh cloth without a useful coarse grid, the
-    same in every shard), once each: a note every shard gave as it is, one some shards gave named by shard. (The
-    material notes are the whole batch's, said before the run: ``batch_notes``.)"""
+    same in every shard), once each: a note every shard gave as it is, one some shards gave named by shard."""
     notes = {}
     for r in results:
         for n in r.get("notes", []):
@@ -286,7 +285,7 @@ def run_sharded(
         plan = split(scene.copies, count)
         scene = dataclasses.replace(scene, base_dir=os.path.abspath(scene.base_dir))
         substeps, stability, slow = runner.batch_substeps(scene)
-        warnings = ([slow] if slow else []) + batch_notes(scene)
+        warnings = [slow] if slow else []
         if on_start is not None:
             on_start(stability, list(warnings))
         options = dict(

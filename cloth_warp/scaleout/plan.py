@@ -12,7 +12,6 @@ from dataclasses import dataclass
 
 from cloth_warp.builder import ModelBuilder
 from cloth_warp.errors import SceneError
-from cloth_warp.material import mesh_shear_note
 from cloth_warp.model import set_per_world
 from cloth_warp.scene import Batch, Scene
 from cloth_warp.solvers.implicit import DEFAULT_ITERATIONS, DEFAULT_TOLERANCE, implicit_report
@@ -97,24 +96,6 @@ def batch_substeps(scene: Scene, device) -> tuple[int, str, str | None]:
     report = solver_report(model, control, 1.0 / sim.fps, sim)
     substeps = choose_substeps(report, sim.substeps, sim.allow_unstable)
     return substeps, report.describe(substeps), slow_substeps_message(report, sim.substeps, substeps)
-
-
-def batch_notes(scene: Scene) -> list[str]:
-    """What the single-process run of the whole batch says before it starts of what its model cannot give
-    (``Simulator.notes`` but the solver's): a mesh cloth much stiffer in shear than its material in some copy, from
-    the scene alone (each copy's material, the varied fields applied), so that it is said once, before the run."""
-    vary = scene.batch.vary if scene.batch is not None else {}
-    notes = []
-    for cloth in scene.cloths:
-        if cloth.material is None or cloth.is_grid:
-            continue
-        prefix = f"cloth.{cloth.name}.material."
-        fields = {path[len(prefix) :]: values for path, values in vary.items() if path.startswith(prefix)}
-        copies = [cloth.material.replace(**{f: v[k] for f, v in fields.items()}) for k in range(scene.copies)]
-        note = mesh_shear_note(cloth.name, copies)
-        if note:
-            notes.append(note)
-    return notes
 
 
 def solver_report(model, control, frame_dt: float, simulation):
