@@ -53,14 +53,15 @@ def strain_bounds(model, device) -> Limits:
     else:
         pairs, _, rest, limit = model.strain_edges
         a, b = pairs[:, 0].astype(np.int64), pairs[:, 1].astype(np.int64)
-        # The spring along each edge (a grid's stretch springs, a mesh's edge springs): its ke scales the penalty.
+        # The spring along each edge (a grid's stretch springs, a mesh's edges): its slot's ke scales the penalty (a
+        # mesh material cloth's edges have none: the slot of its membrane's S, ``Model.penalty_materials_local``).
         springs = np.sort(model.springs_local.astype(np.int64), axis=1)
         key = springs[:, 0] * n + springs[:, 1]
         order = np.argsort(key)
         ek = np.minimum(a, b) * n + np.maximum(a, b)
         at = np.clip(np.searchsorted(key[order], ek), 0, max(len(key) - 1, 0))
         found = (len(key) > 0) & (key[order][at] == ek) if len(key) else np.zeros(len(ek), bool)
-        material = np.where(found, model.materials_local[order][at] if len(key) else -1, -1)
+        material = np.where(found, model.penalty_materials_local[order][at] if len(key) else -1, -1)
         e = np.arange(len(a))
         offsets, edge, other = _rows(np.concatenate([a, b]), n, np.concatenate([e, e]), np.concatenate([b, a]))
     lim.offsets = wp.array(offsets, dtype=int, device=device)

@@ -6,9 +6,11 @@ integrator's step is the dense backward Euler step of the same energy."""
 
 import numpy as np
 import pytest
+from cloth_warp.kernels.energy import LIMIT_SLACK
 from helpers import model_of
 
 from cloth_warp import Cloth, Material, Simulator
+from cloth_warp.solvers.implicit_setup import strain_bounds
 from cloth_warp.solvers.verlet import AtomicSolver
 from cloth_warp.stability import analyze
 
@@ -216,3 +218,30 @@ def test_implicit_step_is_the_dense_backward_euler_step():
     c = sim.convergence()
     assert c.capped == 0 and c.last_residual <= 1e-4
     assert np.abs(sim.positions() - ref).max() < 2e-5
+
+
+def test_strain_bounds_of_a_mesh_material_cloth_scale_with_its_s():
+    """A mesh material cloth's edges carry no stiffness of their own: the penalty of its strain bounds takes its
+    membrane's S (the grid's takes its stretch springs'), and a heavy panel hanging from one edge holds the bound in
+    the implicit integrator (within its slack, 2% of the bound)."""
+    x0, faces = _flat_mesh(n=6, size=0.3)
+    x0 = x0[:, [0, 2, 1]]  # hanging in the x-y plane
+    x0[:, 1] += 1.0
+    heavy = Material(density=5.0, stretch_stiffness=100.0, shear_stiffness=4.0, bending_stiffness=1e-6)
+    cloth = Cloth(name="panel", vertices=x0, faces=faces, material=heavy, pin=[[k] for k in range(30, 36)],
+                  max_strain=0.01)  # fmt: skip
+    model = model_of([cloth], "cpu")
+    ke = model.control().material_ke_host
+    material = strain_bounds(model, "cpu").edge_material.numpy()
+    assert np.all(ke[material] == np.float32(heavy.stretch_stiffness))
+    sim = Simulator(model, fps=60.0, integrator="implicit")
+    sim.step(30)
+    q = sim.positions().astype(np.float64)
+    pairs, rest = model.springs_local, model.rest_length_local
+    stretch = np.linalg.norm(q[pairs[:, 0]] - q[pairs[:, 1]], axis=1) / rest - 1.0
+    free = Simulator(model_of([Cloth(**{**cloth.__dict__, "max_strain": None})], "cpu"), fps=60.0,
+                     integrator="implicit")  # fmt: skip
+    free.step(30)
+    q_free = free.positions().astype(np.float64)
+    assert (np.linalg.norm(q_free[pairs[:, 0]] - q_free[pairs[:, 1]], axis=1) / rest - 1.0).max() > 0.05
+    assert stretch.max() <= 0.01 * (1.0 + float(LIMIT_SLACK)) + 1e-4
