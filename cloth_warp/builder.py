@@ -263,6 +263,7 @@ class ModelBuilder:
         """Per strain-limited cloth: (particles, their pins, rest distances [m], max strain) (:func:`tethers`)."""
         """Per strain-limited cloth: (edge pairs from its first particle, colours, rest lengths [m], max strain)."""
         self.penalty_material: list[np.ndarray] = []
+        self.force_springs: list[np.ndarray] = []
         self.membrane: list[tuple] = []
         """Per mesh material cloth: (triangles from particle 0, inverse rest edge matrices, rest areas, the material
         slot of its S) of its membrane (``cloth_warp.membrane``)."""
@@ -314,6 +315,7 @@ class ModelBuilder:
         # carry none, its membrane's S does.
         membrane = cloth.material is not None and resolution is None
         self.penalty_material.append(np.full(len(pairs), material_start) if membrane else kinds + material_start)
+        self.force_springs.append(np.full(len(pairs), not membrane))
         info = ClothInfo(
             cloth.name,
             start,

@@ -244,6 +244,9 @@ class Model:
         (``offsets``, ``tri``, ``corner``), or None (``cloth_warp.membrane``)."""
         self.penalty_materials_local = np.asarray(np.concatenate(builder.penalty_material), np.int32)
         """World 0's slot whose stiffness scales a strain bound along each spring (its own, or its membrane's S)."""
+        self.force_springs_local = np.concatenate(builder.force_springs).astype(bool)
+        """Which of world 0's springs carry a force: all but a mesh material cloth's edges (its membrane's
+        triangles carry it), which the force loops skip."""
         self.strain_edges = _strain_edges(builder.strain_edges)
         self.tethers = _tethers(builder.tethers, builder.particle_count) if builder.tethers else None
         """World 0's long-range tethers of strain-limited cloths as compressed rows over its particles

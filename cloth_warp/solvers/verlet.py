@@ -65,18 +65,20 @@ def grid_adjacency(device, grid):
 
 
 def rows_adjacency(model):
-    """World 0's springs as compressed rows: each spring appears in the rows of both its particles."""
+    """World 0's springs that carry a force (``Model.force_springs_local``) as compressed rows: each spring appears
+    in the rows of both its particles."""
     adj = Adjacency()
     d, n = model.device, model.particles_per_world
-    pairs = model.springs_local.astype(np.int64)
+    force = model.force_springs_local
+    pairs = model.springs_local[force].astype(np.int64)
     owner = np.concatenate([pairs[:, 0], pairs[:, 1]])
     other = np.concatenate([pairs[:, 1], pairs[:, 0]])
     order = np.argsort(owner, kind="stable")
     counts = np.bincount(owner, minlength=n)
     adj.offsets = wp.array(np.concatenate([[0], np.cumsum(counts)]).astype(np.int32), dtype=int, device=d)
     adj.neighbor = wp.array(other[order].astype(np.int32), dtype=int, device=d)
-    adj.rest = wp.array(np.tile(model.rest_length_local, 2)[order], dtype=float, device=d)
-    adj.material = wp.array(np.tile(model.materials_local, 2)[order].astype(np.int32), dtype=int, device=d)
+    adj.rest = wp.array(np.tile(model.rest_length_local[force], 2)[order], dtype=float, device=d)
+    adj.material = wp.array(np.tile(model.materials_local[force], 2)[order].astype(np.int32), dtype=int, device=d)
     adj.grid_nx = 0
     adj.grid_ny = 0
     return adj
@@ -98,22 +100,23 @@ def bending_rows(model):
 
 
 class _SpringLists:
-    """Every world's springs as flat lists (24 bytes a spring, every world), with per-spring stiffness and
-    damping kept equal to their materials'."""
+    """Every world's springs that carry a force as flat lists (24 bytes a spring, every world), with per-spring
+    stiffness and damping kept equal to their materials'."""
 
     def __init__(self, model, control, empty: bool = False):
         d, worlds = model.device, model.world_count
-        self.material = None if empty else model.spring_material_host
+        force = np.tile(model.force_springs_local, worlds)
+        self.material = None if empty else model.spring_material_host[force]
         self.lists = SpringList()
         s = self.lists
         if empty:  # a grid's kernel reads none of them
             s.indices = wp.empty(0, dtype=wp.vec2i, device=d)
             s.rest = s.ke = s.kd = wp.empty(0, dtype=float, device=d)
             return
-        s.indices = wp.array(model.spring_indices_host, dtype=wp.vec2i, device=d)
-        s.rest = wp.array(np.tile(model.rest_length_local, worlds), dtype=float, device=d)
-        s.ke = wp.zeros(model.spring_count, dtype=float, device=d)
-        s.kd = wp.zeros(model.spring_count, dtype=float, device=d)
+        s.indices = wp.array(model.spring_indices_host[force], dtype=wp.vec2i, device=d)
+        s.rest = wp.array(np.tile(model.rest_length_local, worlds)[force], dtype=float, device=d)
+        s.ke = wp.zeros(int(force.sum()), dtype=float, device=d)
+        s.kd = wp.zeros(int(force.sum()), dtype=float, device=d)
         self.update(control)
 
     def update(self, control):
