@@ -90,7 +90,7 @@ def main(argv=None) -> int:
     import warp as wp
 
     wp.config.quiet = True
-    from benchmarks.run import provenance
+    from benchmarks.run import run_provenance
 
     sizes = sorted({2 ** round(np.log2(max(int(s) - 1, 2))) + 1 for s in args.sizes.split(",")})
     records = []
@@ -114,7 +114,7 @@ def main(argv=None) -> int:
         ]
         record["device"] = str(sim.device)
         record["gpu"] = sim.device.name if sim.device.is_cuda else None
-        record.update({k: v for k, v in provenance().items() if k not in record})
+        record.update({k: v for k, v in run_provenance().items() if k not in record})
         sag = f"sag mm {np.round(record['sag_mm'], 2).tolist()}  " if "sag_mm" in record else ""
         print(f"  {sag}rms mm {np.round(record['rms_mm'], 2).tolist()}")
         records.append(record)

@@ -554,17 +554,31 @@ def provenance() -> dict:
     }
 
 
+_PROVENANCE: dict = {}
+
+
+def run_provenance() -> dict:
+    """:func:`provenance` as of this process's first call (made when this module is imported): the code a long run
+    loaded, not the checkout as it is when the run writes its records (a commit made meanwhile is not the run's)."""
+    if not _PROVENANCE:
+        _PROVENANCE.update(provenance())
+    return _PROVENANCE
+
+
 def _write(path, records):
-    """Writes the records as JSON lines, atomically (a temporary file renamed over the target)."""
+    """Writes the records as JSON lines, atomically (a temporary file renamed over the target), stamped with
+    :func:`run_provenance`."""
     if not path:
         return
     tmp = path + ".tmp"
-    stamp = provenance()
+    stamp = run_provenance()
     with open(tmp, "w") as f:
         for r in records:
             f.write(json.dumps({**r, **{k: v for k, v in stamp.items() if k not in r}}) + "\n")
     os.replace(tmp, path)
 
+
+run_provenance()  # at import: every benchmark imports this module before it runs
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -139,7 +139,7 @@ def main(argv=None) -> int:
 
     from cloth_warp import resolve_device
 
-    from .run import provenance
+    from .run import run_provenance
 
     wp.config.log_level = wp.LOG_ERROR
     resolve_device("cpu")  # Warp initialised quietly
@@ -149,7 +149,7 @@ def main(argv=None) -> int:
         return 2
     dev = wp.get_device(device)
     stamp = {"device": str(dev), "gpu": dev.name if dev.is_cuda else None, "date": datetime.date.today().isoformat()}
-    stamp.update(copies=args.copies, grid=args.grid, **provenance())
+    stamp.update(copies=args.copies, grid=args.grid, **run_provenance())
     os.makedirs(args.out_dir, exist_ok=True)
     path = os.path.join(args.out_dir, "shard.jsonl")
     records = []
