@@ -4,8 +4,8 @@
 #   a  cotton at 512^2 over the sphere, implicit against explicit auto and against
 #      Newton's XPBD and VBD (targets: >= 10x explicit, >= 5x Newton at an equal or lower largest strain); then the
 #      CUDA compile and CUDA tests
-#   b  512^2 cotton with self-collision, both integrators (target: <= 16.7 ms a frame); cotton at 1024^2, implicit
-#      against explicit auto (>= 10x)
+#   b  512^2 cotton with self-collision, both integrators (target: <= 16.7 ms a frame); the mesh membrane's cost
+#      against the grid's springs (benchmarks/membrane.py); cotton at 1024^2, implicit against explicit auto (>= 10x)
 # Each step runs under its own time limit, so one slow step cannot lose the others' results.
 set -u
 out=${1:?output folder}
@@ -25,7 +25,9 @@ a)
 b)
   timeout 240 python3 -m benchmarks.implicit_fabric --device cuda --sizes 512 --frames 60 --rounds 1 \
     --tolerances 3e-2 --self-collision --json "$out/fabric_512_sc.jsonl" 2>&1 | tee "$out/fabric_512_sc.log"
-  timeout 330 python3 -m benchmarks.implicit --device cuda --material cotton --sizes 1024 --seconds 0.25 --rounds 1 \
+  timeout 120 python3 -m benchmarks.membrane --device cuda --sizes 256,512 --substeps 20 --frames 12 \
+    --json "$out/membrane.jsonl" 2>&1 | tee "$out/membrane.log"
+  timeout 240 python3 -m benchmarks.implicit --device cuda --material cotton --sizes 1024 --seconds 0.25 --rounds 1 \
     --drag 1 --settle-frames 30 --json "$out/implicit_cotton_1024.jsonl" 2>&1 | tee "$out/implicit_cotton_1024.log"
   ;;
 esac
