@@ -233,9 +233,9 @@ def _geometry():
 
 def energies(q, start, faces, material) -> dict:
     """The drape's energy against the flat specimen [mJ]: gravity (lumped masses), membrane (the triangles'
-    orthotropic St. Venant-Kirchhoff energy in their material frames, ``cloth_warp.membrane``) and bending (the mesh's
-    hinge operator), with numpy forms of what the simulator builds (``cloth_warp.material``, ``cloth_warp.bending``).
-    Which of two settled drapes lies lower."""
+    orthotropic energy in their material frames, ``cloth_warp.membrane`` and ``kernels/membrane.py``) and bending
+    (the mesh's hinge operator), with numpy forms of what the simulator builds (``cloth_warp.material``,
+    ``cloth_warp.bending``). Which of two settled drapes lies lower."""
     from cloth_warp.bending import mesh_bending_operator, operator_energy
     from cloth_warp.material import Material, lumped_masses
     from cloth_warp.membrane import rest_frames
@@ -246,10 +246,10 @@ def energies(q, start, faces, material) -> dict:
     gravity = float(np.sum(lumped_masses(x0, faces, m.density) * 9.8 * (q[:, 1] - x0[:, 1])))
     dinv, area = rest_frames(x0, f)
     big_f = np.stack([q[f[:, 1]] - q[f[:, 0]], q[f[:, 2]] - q[f[:, 0]]], 2) @ dinv
-    c = np.einsum("tki,tkj->tij", big_f, big_f)
-    e11, e22, g12 = 0.5 * (c[:, 0, 0] - 1.0), 0.5 * (c[:, 1, 1] - 1.0), c[:, 0, 1]
+    f1, f2 = big_f[:, :, 0], big_f[:, :, 1]
+    e1, e2, shear = np.linalg.norm(f1, axis=1) - 1.0, np.linalg.norm(f2, axis=1) - 1.0, np.sum(f1 * f2, axis=1)
     s, g = m.stretch_stiffness, m.shear_stiffness
-    membrane = float(np.sum(0.5 * area * (s * (e11**2 + e22**2) + 2.0 * g * e11 * e22 + g * g12**2)))
+    membrane = float(np.sum(0.5 * area * (s * (e1**2 + e2**2) + 2.0 * g * e1 * e2 + g * shear**2)))
     bending = float(operator_energy(q, *mesh_bending_operator(x0, faces), m.bending_stiffness))
     parts = {"gravity": gravity, "membrane": membrane, "bending": bending}
     return {k: v * 1e3 for k, v in {**parts, "total": sum(parts.values())}.items()}

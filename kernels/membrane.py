@@ -1,15 +1,20 @@
-"""A mesh material cloth's membrane: an orthotropic constant-strain triangle (St. Venant-Kirchhoff), the material's
-own tensile stiffness ``S`` and shear stiffness ``G`` in its warp and weft directions, with Rayleigh damping.
+"""A mesh material cloth's membrane: an orthotropic triangle with the material's own tensile stiffness ``S`` and
+shear stiffness ``G`` in its warp and weft directions, with Rayleigh damping.
 
 Each triangle's rest shape in its material frame (``cloth_warp.membrane``) gives ``Dinv``, the inverse of its rest
 edge matrix, so that its deformation gradient is ``F = [x1 - x0, x2 - x0] Dinv = sum_a x_a b_a^T`` (3x2, columns
-``f1, f2``: the warp and weft directions as deformed; ``b_1, b_2`` the rows of ``Dinv``, ``b_0 = -b_1 - b_2``). With
-the Green strain ``eps = (E11, E22, 2 E12)`` and ``D = [[S, G, 0], [G, S, 0], [0, 0, G]]`` (a grid cloth's springs'
-continuum: ``cloth_warp.material``) the energy is ``W = A/2 eps^T D eps`` over the rest area ``A``, the gradient at
-corner ``a`` is ``A F sigma b_a`` (``sigma = D eps`` as the symmetric 2x2 stress), and the Hessian block of corners
-``a, c`` ``A (J_a^T D J_c + (b_a^T sigma b_c) I)``, ``J_a``'s rows ``b_a1 f1, b_a2 f2, b_a1 f2 + b_a2 f1``. The
-stress's negative part is dropped from that last term (the block stays positive semi-definite, as the implicit
-solver's sweeps and multigrid need; the stability estimate's term only grows).
+``f1, f2``: the warp and weft directions as deformed; ``b_1, b_2`` the rows of ``Dinv``, ``b_0 = -b_1 - b_2``). The
+strain is ``eps = (|f1| - 1, |f2| - 1, f1 . f2)``, the warp's and the weft's stretch and the shear (Baraff and
+Witkin's 1998 stretch and shear conditions: to first order the small strain ``(e11, e22, gamma)``), and the energy
+``W = A/2 eps^T D eps`` over the rest area ``A`` with ``D = [[S, G, 0], [G, S, 0], [0, 0, G]]`` (a grid cloth's
+springs' continuum: ``cloth_warp.material``). The stretch of each direction is a spring's (``S/2 (|f| - 1)^2``):
+as stiff compressed as stretched, so a large implicit step cannot soften a triangle into collapse, as Green's strain
+(St. Venant-Kirchhoff) lets it (the energy's slope in ``|f|`` vanishes at ``|f| = 0``; measured: a 30 cm cotton
+panel on a random triangulation settled 45 mm from the explicit drape at the implicit default step, 0.2 mm at four
+times the substeps). Gradient at corner ``a``: ``A (b_a1 dW/df1 + b_a2 dW/df2)``. Hessian block of corners ``a, c``:
+``A J_a^T D J_c`` plus each stretched direction's geometric stiffness across it (as a stretched spring's; none for a
+compressed one, and the shear's indefinite second derivative left out): positive semi-definite, as the implicit
+solver's sweeps and multigrid need; the stability estimate's operator is the same.
 
 Damping: stiffness-proportional, ``D_kd`` from the material slots' ``kd`` (``beta S``, ``beta G``), on the strain
 rate (explicit) or, in backward Euler's energy, the potential ``A/(2h) (eps - eps_n)^T D_kd (eps - eps_n)`` of the
@@ -19,6 +24,9 @@ strain's change over the substep (as the springs' ``kd / (2h) (l - l_n)^2``).
 import warp as wp
 
 from .params import Params
+
+MIN_LENGTH = wp.constant(1.0e-9)
+"""Below this length of a deformed material direction (per rest length) it has no direction."""
 
 wp.set_module_options({"enable_backward": False})
 
@@ -63,9 +71,15 @@ def deformation(x0: wp.vec3, x1: wp.vec3, x2: wp.vec3, dinv: wp.mat22):
 
 
 @wp.func
-def green_strain(f1: wp.vec3, f2: wp.vec3):
-    """``(E11, E22, 2 E12)`` of ``F = [f1 f2]``."""
-    return wp.vec3(0.5 * (wp.dot(f1, f1) - 1.0), 0.5 * (wp.dot(f2, f2) - 1.0), wp.dot(f1, f2))
+def membrane_strain(f1: wp.vec3, f2: wp.vec3):
+    """``(|f1| - 1, |f2| - 1, f1 . f2)``: the warp's and the weft's stretch and the shear of ``F = [f1 f2]``."""
+    return wp.vec3(wp.length(f1) - 1.0, wp.length(f2) - 1.0, wp.dot(f1, f2))
+
+
+@wp.func
+def unit(f: wp.vec3):
+    """``f / |f|`` (0 for a collapsed direction: no force, no NaN)."""
+    return f * (1.0 / wp.max(wp.length(f), MIN_LENGTH))
 
 
 @wp.func
@@ -76,51 +90,51 @@ def stress(eps: wp.vec3, s: float, g: float):
 
 @wp.func
 def corner_gradient(f1: wp.vec3, f2: wp.vec3, b: wp.vec2, sigma: wp.vec3):
-    """``F sigma b_a``: the energy's gradient per rest area at the corner of weights ``b``."""
-    return f1 * (sigma[0] * b[0] + sigma[2] * b[1]) + f2 * (sigma[2] * b[0] + sigma[1] * b[1])
+    """The energy's gradient per rest area at the corner of weights ``b``: ``b_1 dW/df1 + b_2 dW/df2`` with
+    ``dW/df1 = sigma11 u1 + sigma12 f2``, ``dW/df2 = sigma22 u2 + sigma12 f1`` (``u = f / |f|``)."""
+    return (unit(f1) * sigma[0] + f2 * sigma[2]) * b[0] + (unit(f2) * sigma[1] + f1 * sigma[2]) * b[1]
 
 
 @wp.func
-def positive_part(sigma: wp.vec3):
-    """The positive semi-definite part of the symmetric stress ``[[s11, s12], [s12, s22]]``."""
-    m = 0.5 * (sigma[0] + sigma[1])
-    r = wp.sqrt(0.25 * (sigma[0] - sigma[1]) * (sigma[0] - sigma[1]) + sigma[2] * sigma[2])
-    full = wp.mat22(sigma[0], sigma[2], sigma[2], sigma[1])
-    if m - r >= 0.0:
-        return full
-    if m + r <= 0.0:
-        return wp.mat22(0.0)
-    high = m + r
-    # The eigenvector of the positive eigenvalue, from the better-conditioned of the matrix's two rows.
-    v = wp.vec2(sigma[2], high - sigma[0])
-    if sigma[0] > sigma[1]:
-        v = wp.vec2(high - sigma[1], sigma[2])
-    return wp.outer(v, v) * (high / wp.max(wp.dot(v, v), 1.0e-30))
+def tension(f1: wp.vec3, f2: wp.vec3, sigma: wp.vec3):
+    """``(max(sigma11, 0) / |f1|, max(sigma22, 0) / |f2|)``: the geometric stiffness across each stretched
+    direction (as a stretched spring's), none across a compressed one (it would be negative)."""
+    return wp.vec2(
+        wp.max(sigma[0], 0.0) / wp.max(wp.length(f1), MIN_LENGTH),
+        wp.max(sigma[1], 0.0) / wp.max(wp.length(f2), MIN_LENGTH),
+    )
 
 
 @wp.func
-def corner_block(f1: wp.vec3, f2: wp.vec3, ba: wp.vec2, bc: wp.vec2, s: float, g: float, sigma_pos: wp.mat22):
-    """The Hessian block of corners ``a, c`` per rest area: ``J_a^T D J_c + (b_a^T sigma+ b_c) I``, ``D`` of
-    tensile ``s`` and shear ``g`` (the stiffness and damping together in backward Euler), ``sigma+`` the stress's
-    positive part."""
-    a0 = f1 * ba[0]
-    a1 = f2 * ba[1]
+def corner_block(f1: wp.vec3, f2: wp.vec3, ba: wp.vec2, bc: wp.vec2, s: float, g: float, geo: wp.vec2):
+    """The Hessian block of corners ``a, c`` per rest area: ``J_a^T D J_c`` (``J_a``'s rows ``b_a1 u1``,
+    ``b_a2 u2``, ``b_a1 f2 + b_a2 f1``; ``D`` of tensile ``s`` and shear ``g``, the stiffness and damping together
+    in backward Euler) plus the stretched directions' geometric stiffness ``geo`` (:func:`tension`) across them; the
+    shear's second derivative (indefinite) is left out."""
+    u1 = unit(f1)
+    u2 = unit(f2)
+    a0 = u1 * ba[0]
+    a1 = u2 * ba[1]
     a2 = f2 * ba[0] + f1 * ba[1]
-    c0 = f1 * bc[0]
-    c1 = f2 * bc[1]
+    c0 = u1 * bc[0]
+    c1 = u2 * bc[1]
     c2 = f2 * bc[0] + f1 * bc[1]
     h = (wp.outer(a0, c0) + wp.outer(a1, c1)) * s + (wp.outer(a0, c1) + wp.outer(a1, c0) + wp.outer(a2, c2)) * g
-    return h + wp.identity(n=3, dtype=float) * wp.dot(ba, sigma_pos * bc)
+    eye = wp.identity(n=3, dtype=float)
+    h += (eye - wp.outer(u1, u1)) * (geo[0] * ba[0] * bc[0]) + (eye - wp.outer(u2, u2)) * (geo[1] * ba[1] * bc[1])
+    return h
+
+
+@wp.func
+def length_change(f: wp.vec3, d: wp.vec3):
+    """``|f + d| - |f|`` without cancellation."""
+    return (2.0 * wp.dot(f, d) + wp.dot(d, d)) / wp.max(wp.length(f + d) + wp.length(f), MIN_LENGTH)
 
 
 @wp.func
 def strain_change(f1: wp.vec3, f2: wp.vec3, d1: wp.vec3, d2: wp.vec3):
     """The exact change of ``eps`` when ``F``'s columns change by ``d1, d2`` (no cancellation)."""
-    return wp.vec3(
-        wp.dot(f1, d1) + 0.5 * wp.dot(d1, d1),
-        wp.dot(f2, d2) + 0.5 * wp.dot(d2, d2),
-        wp.dot(f1, d2) + wp.dot(d1, f2) + wp.dot(d1, d2),
-    )
+    return wp.vec3(length_change(f1, d1), length_change(f2, d2), wp.dot(f1, d2) + wp.dot(d1, f2) + wp.dot(d1, d2))
 
 
 @wp.func
@@ -177,9 +191,9 @@ def membrane_force(
         dinv = mem.dinv[t]
         f1, f2 = deformation(x0, x1, x2, dinv)
         r1, r2 = deformation(v0, v1, v2, dinv)
-        rate = wp.vec3(wp.dot(f1, r1), wp.dot(f2, r2), wp.dot(f1, r2) + wp.dot(r1, f2)) * inv_dt
+        rate = wp.vec3(wp.dot(unit(f1), r1), wp.dot(unit(f2), r2), wp.dot(f1, r2) + wp.dot(r1, f2)) * inv_dt
         s, g, sd, gd = moduli(params, mb + mem.material[t])
-        sigma = stress(green_strain(f1, f2), s, g) + stress(rate, sd, gd)
+        sigma = stress(membrane_strain(f1, f2), s, g) + stress(rate, sd, gd)
         f -= corner_gradient(f1, f2, corner_weights(dinv, corner), sigma) * mem.area[t]
     return f
 
@@ -202,9 +216,9 @@ def triangle_state(
     dinv = mem.dinv[t]
     f1, f2 = deformation(x[base + tv[0]], x[base + tv[1]], x[base + tv[2]], dinv)
     n1, n2 = deformation(x_n[base + tv[0]], x_n[base + tv[1]], x_n[base + tv[2]], dinv)
-    eps = green_strain(f1, f2)
+    eps = membrane_strain(f1, f2)
     s, g, sd, gd = moduli(params, mb + mem.material[t])
-    sigma = stress(eps, s, g) + stress(eps - green_strain(n1, n2), sd * inv_h, gd * inv_h)
+    sigma = stress(eps, s, g) + stress(eps - membrane_strain(n1, n2), sd * inv_h, gd * inv_h)
     return f1, f2, sigma, s + sd * inv_h, g + gd * inv_h
 
 
@@ -223,7 +237,7 @@ def membrane_vertex(
         b = corner_weights(mem.dinv[t], mem.corner[k])
         area = mem.area[t]
         g += corner_gradient(f1, f2, b, sigma) * area
-        hess += corner_block(f1, f2, b, b, s, gs, positive_part(sigma)) * area
+        hess += corner_block(f1, f2, b, b, s, gs, tension(f1, f2, sigma)) * area
     return g, hess
 
 
@@ -265,7 +279,7 @@ def membrane_coupling(
     f1, f2, sigma, s, gs = triangle_state(mem, params, x, x_n, base, mb, t, inv_h)
     dinv = mem.dinv[t]
     ba = corner_weights(dinv, a)
-    pos = positive_part(sigma)
+    pos = tension(f1, f2, sigma)
     area = mem.area[t]
     hb = corner_block(f1, f2, ba, corner_weights(dinv, (a + 1) % 3), s, gs, pos) * area
     hc = corner_block(f1, f2, ba, corner_weights(dinv, (a + 2) % 3), s, gs, pos) * area
@@ -313,7 +327,7 @@ def apply_membrane_operator(
     y: wp.array[wp.vec3],
 ):
     """y += W^1/2 (a K + b C) W^1/2 x for the membrane triangles linearised about ``particle_q`` (one thread a
-    triangle of a world): ``K``'s blocks ``corner_block`` with the elastic stress' positive part, ``C``'s the damping
+    triangle of a world): ``K``'s blocks ``corner_block`` with the elastic stress' tension, ``C``'s the damping
     moduli's ``J^T D_kd J``."""
     tid = wp.tid()
     world = tid // triangles_per_world
@@ -323,7 +337,7 @@ def apply_membrane_operator(
     tv = mem.vertices[t]
     dinv = mem.dinv[t]
     f1, f2 = deformation(particle_q[base + tv[0]], particle_q[base + tv[1]], particle_q[base + tv[2]], dinv)
-    sigma_pos = positive_part(stress(green_strain(f1, f2), ke[mat], ke[mat + 1])) * a
+    geo = tension(f1, f2, stress(membrane_strain(f1, f2), ke[mat], ke[mat + 1])) * a
     s = a * ke[mat] + b * kd[mat]
     g = a * ke[mat + 1] + b * kd[mat + 1]
     area = mem.area[t]
@@ -332,8 +346,6 @@ def apply_membrane_operator(
         acc = wp.vec3(0.0)
         for j in range(3):
             pj = base + tv[j]
-            acc += corner_block(f1, f2, bi, corner_weights(dinv, j), s, g, sigma_pos) * (
-                x[pj] * particle_sqrt_inv_mass[pj]
-            )
+            acc += corner_block(f1, f2, bi, corner_weights(dinv, j), s, g, geo) * (x[pj] * particle_sqrt_inv_mass[pj])
         pi = base + tv[i]
         wp.atomic_add(y, pi, acc * (area * particle_sqrt_inv_mass[pi]))

@@ -1,6 +1,6 @@
 """A mesh material cloth's membrane (``kernels/membrane.py``) against physics computed here, outside the code: the
-forces are the negative gradient of the orthotropic St. Venant-Kirchhoff energy (written below in float64 numpy,
-differentiated by central differences); a homogeneous strain of any triangulation gives the material's tensile
+forces are the negative gradient of the orthotropic membrane energy (written below in float64 numpy, differentiated
+by central differences); a homogeneous strain of any triangulation gives the material's tensile
 stiffness S and shear stiffness G exactly (virtual work); the stability estimate sees the membrane; and the implicit
 integrator's step is the dense backward Euler step of the same energy."""
 
@@ -9,7 +9,7 @@ import pytest
 from cloth_warp.kernels.energy import LIMIT_SLACK
 from helpers import model_of
 
-from cloth_warp import Cloth, Material, Simulator
+from cloth_warp import Cloth, Material, Scene, Simulation, Simulator
 from cloth_warp.solvers.implicit_setup import strain_bounds
 from cloth_warp.solvers.verlet import AtomicSolver
 from cloth_warp.stability import analyze
@@ -35,17 +35,23 @@ def _flat_mesh(n=5, size=0.4, seed=0, y=1.0):
     return x, np.array(faces)
 
 
-def _energy(x, x0, faces, s, g):
-    """The membrane's energy [J]: sum over triangles of A/2 eps^T D eps, the Green strain in the rest x-z frame,
-    D = [[s, g, 0], [g, s, 0], [0, 0, g]]."""
+def _strain(x, x0, faces):
+    """``(F, eps, area, Dinv)`` of each triangle: the deformation gradient from the rest x-z frame, the warp's and the
+    weft's stretch and the shear ``(|f1| - 1, |f2| - 1, f1 . f2)``, the rest area."""
     f = faces
     dm = np.stack([x0[f[:, 1]] - x0[f[:, 0]], x0[f[:, 2]] - x0[f[:, 0]]], 2)[:, [0, 2], :]  # (t, 2, 2) in (x, z)
-    area = 0.5 * np.abs(np.linalg.det(dm))
-    ds = np.stack([x[f[:, 1]] - x[f[:, 0]], x[f[:, 2]] - x[f[:, 0]]], 2)  # (t, 3, 2)
-    big_f = ds @ np.linalg.inv(dm)
-    c = np.einsum("tki,tkj->tij", big_f, big_f)
-    e11, e22, g12 = 0.5 * (c[:, 0, 0] - 1.0), 0.5 * (c[:, 1, 1] - 1.0), c[:, 0, 1]
-    return float(np.sum(0.5 * area * (s * (e11**2 + e22**2) + 2.0 * g * e11 * e22 + g * g12**2)))
+    big_f = np.stack([x[f[:, 1]] - x[f[:, 0]], x[f[:, 2]] - x[f[:, 0]]], 2) @ np.linalg.inv(dm)  # (t, 3, 2)
+    f1, f2 = big_f[:, :, 0], big_f[:, :, 1]
+    eps = np.stack([np.linalg.norm(f1, axis=1) - 1.0, np.linalg.norm(f2, axis=1) - 1.0, np.sum(f1 * f2, 1)], 1)
+    return big_f, eps, 0.5 * np.abs(np.linalg.det(dm)), np.linalg.inv(dm)
+
+
+def _energy(x, x0, faces, s, g):
+    """The membrane's energy [J]: sum over triangles of A/2 eps^T D eps, D = [[s, g, 0], [g, s, 0], [0, 0, g]]."""
+    _f, e, area, _dinv = _strain(x, x0, faces)
+    return float(
+        np.sum(0.5 * area * (s * (e[:, 0] ** 2 + e[:, 1] ** 2) + 2.0 * g * e[:, 0] * e[:, 1] + g * e[:, 2] ** 2))
+    )
 
 
 def _membrane_forces(model, positions, solver=AtomicSolver):
@@ -102,8 +108,8 @@ def test_forces_are_the_negative_gradient_of_the_orthotropic_energy():
 @pytest.mark.parametrize("plane", ["xz", "xy"])
 def test_a_homogeneous_strain_gives_the_materials_s_and_g(seed, plane):
     """Any triangulation under a homogeneous strain: the virtual work of the forces, ``-sum f . dx/dt``, is the
-    energy's rate ``A dW/dt`` of the continuum, for uniaxial strain along the warp (lateral held: ``S E11 (1 + e)``),
-    along the weft, and shear (``G gamma``, to ``S gamma^2 / 2 G``). ``plane = "xy"``: the panel hanging vertical
+    energy's rate ``A dW/dt`` of the continuum, for uniaxial strain along the warp (lateral held: ``S e``), along
+    the weft, and shear (``G gamma``, to ``S gamma^2 / 2 G``). ``plane = "xy"``: the panel hanging vertical
     (its warp still along x, its weft along y). 1e-4 relative: float32 forces of a strain of 1e-3."""
     x0, faces = _flat_mesh(seed=seed)
     if plane == "xy":
@@ -119,8 +125,7 @@ def test_a_homogeneous_strain_gives_the_materials_s_and_g(seed, plane):
         rate = np.zeros_like(x0)
         rate[:, along] = x0[:, along]
         work = -np.sum(_membrane_forces(model, x) * rate)
-        e11 = eps + 0.5 * eps**2
-        assert work == pytest.approx(area * s * e11 * (1.0 + eps), rel=1e-4)
+        assert work == pytest.approx(area * s * eps, rel=1e-4)
     x = x0.copy()
     x[:, a] += eps * x0[:, b]
     rate = np.zeros_like(x0)
@@ -140,22 +145,17 @@ def test_the_stability_limit_sees_the_membrane():
 
 def _membrane_gradient(x, x0, x_n, faces, s, g, beta_h):
     """The gradient of the membrane's energy plus its damping potential ``beta / h`` times the same form in the
-    strain's change from ``x_n`` (float64 numpy, analytic: corner ``a``'s is ``A F sigma b_a``)."""
+    strain's change from ``x_n`` (float64 numpy, analytic: ``dW/df1 = A (sigma11 u1 + sigma12 f2)``,
+    ``dW/df2 = A (sigma22 u2 + sigma12 f1)``, corner ``a``'s ``b_a1 dW/df1 + b_a2 dW/df2``)."""
     f = faces
-    dm = np.stack([x0[f[:, 1]] - x0[f[:, 0]], x0[f[:, 2]] - x0[f[:, 0]]], 2)[:, [0, 2], :]
-    dm_inv = np.linalg.inv(dm)
-    area = 0.5 * np.abs(np.linalg.det(dm))
-
-    def strain(p):
-        big_f = np.stack([p[f[:, 1]] - p[f[:, 0]], p[f[:, 2]] - p[f[:, 0]]], 2) @ dm_inv
-        c = np.einsum("tki,tkj->tij", big_f, big_f)
-        return big_f, np.stack([0.5 * (c[:, 0, 0] - 1.0), 0.5 * (c[:, 1, 1] - 1.0), c[:, 0, 1]], 1)
-
-    big_f, eps = strain(x)
-    e = eps + beta_h * (eps - strain(x_n)[1])
+    big_f, eps, area, dm_inv = _strain(x, x0, faces)
+    e = eps + beta_h * (eps - _strain(x_n, x0, faces)[1])
     s11, s22, s12 = s * e[:, 0] + g * e[:, 1], g * e[:, 0] + s * e[:, 1], g * e[:, 2]
-    stress = np.stack([np.stack([s11, s12], 1), np.stack([s12, s22], 1)], 1)
-    corner = area[:, None, None] * (big_f @ stress @ np.transpose(dm_inv, (0, 2, 1)))  # (t, 3, 2): corners 1, 2
+    f1, f2 = big_f[:, :, 0], big_f[:, :, 1]
+    u1 = f1 / np.linalg.norm(f1, axis=1)[:, None]
+    u2 = f2 / np.linalg.norm(f2, axis=1)[:, None]
+    d_f = np.stack([s11[:, None] * u1 + s12[:, None] * f2, s22[:, None] * u2 + s12[:, None] * f1], 2)  # (t, 3, 2)
+    corner = area[:, None, None] * (d_f @ np.transpose(dm_inv, (0, 2, 1)))  # (t, 3, 2): corners 1, 2
     grad = np.zeros_like(x)
     np.add.at(grad, f[:, 1], corner[:, :, 0])
     np.add.at(grad, f[:, 2], corner[:, :, 1])
@@ -245,3 +245,36 @@ def test_strain_bounds_of_a_mesh_material_cloth_scale_with_its_s():
     q_free = free.positions().astype(np.float64)
     assert (np.linalg.norm(q_free[pairs[:, 0]] - q_free[pairs[:, 1]], axis=1) / rest - 1.0).max() > 0.05
     assert stretch.max() <= 0.01 * (1.0 + float(LIMIT_SLACK)) + 1e-4
+
+
+def test_a_cotton_panel_settles_alike_in_both_integrators():
+    """A 30 cm cotton panel on an irregular triangulation, held at the two corners of one edge, falls and settles
+    (drag 3, 4 s): the implicit integrator at its default step comes to rest (under 5 mm of motion in the last
+    0.5 s, measured 2.4; with Green's strain, St. Venant-Kirchhoff, it still moved 53 mm and lay 45 mm from the
+    explicit drape), within 1 mm RMS of itself at four times the substeps (measured 0.29 mm), and within 8 mm RMS of
+    the explicit drape (measured 4.3 mm; the explicit panel still creeps 1.9 mm in its last 0.5 s)."""
+    x0, faces = _flat_mesh(n=11, size=0.3, seed=2)
+    edge = np.flatnonzero(np.isclose(x0[:, 2], 0.0))
+    corners = [[int(edge[np.argmin(x0[edge, 0])])], [int(edge[np.argmax(x0[edge, 0])])]]
+
+    def settle(integrator, **simulation):
+        cloth = Cloth(name="panel", vertices=x0, faces=faces, material="cotton", pin=corners)
+        scene = Scene(simulation=Simulation(fps=60, integrator=integrator, drag=3.0, **simulation), cloths=[cloth])
+        sim = Simulator.from_scene(scene, device="cpu")
+        sim.step(210)
+        before = sim.positions().astype(np.float64)
+        sim.step(30)
+        q = sim.positions().astype(np.float64)
+        return q, np.abs(q - before).max()
+
+    implicit, moved = settle("implicit")
+    assert moved < 5e-3
+    finer, _ = settle("implicit", substeps=24)
+    explicit, _ = settle("verlet")
+
+    def rms(a, b):
+        return float(np.sqrt(np.mean(np.sum((a - b) ** 2, axis=1))))
+
+    assert rms(implicit, x0) > 0.1  # it fell
+    assert rms(implicit, finer) < 1e-3
+    assert rms(implicit, explicit) < 8e-3
