@@ -9,9 +9,10 @@ The scene: the ``cotton`` preset, 1 m square, n^2 vertices, pinned at its two to
 from rest, 60 fps, drag 1, no colliders; each cloth's triangles are the grid's (one diagonal a cell), so the two differ
 only in the membrane (and the bending operator: the grid's Hessian energy, the mesh's hinges). Both kinds run at the
 same substeps a frame: ``--substeps`` for the implicit integrator, for the explicit one at least the larger of the
-two kinds' stability limits (each recorded), after a warm-up frame, interleaved frame block by frame
-block over ``--rounds`` rounds. Recorded: wall milliseconds per substep, and the mesh's over the grid's (the ratio is
-the claim; the absolute figures are this machine's). Timings are reported here, never asserted.
+two kinds' ``substeps = "auto"`` (their stability limits with its margin; each recorded), after a warm-up frame,
+interleaved frame block by frame block over ``--rounds`` rounds. Recorded: wall milliseconds per substep, and the
+mesh's over the grid's (the ratio is the claim; the absolute figures are this machine's). Timings are reported
+here, never asserted.
 """
 
 from __future__ import annotations
@@ -67,10 +68,10 @@ def main(argv=None) -> int:
         for integrator in ("verlet", "implicit"):
             substeps = args.substeps
             limits = {}
-            if integrator == "verlet":  # both at the larger of the two kinds' stability limits
+            if integrator == "verlet":  # both at the larger of the two kinds' auto substeps (the limit with margin)
                 for kind in ("grid", "mesh"):
                     probe = _simulator(n, kind, "verlet", 1, args.device)
-                    limits[kind] = cw.analyze(probe.model, 1.0 / FPS).min_substeps
+                    limits[kind] = cw.analyze(probe.model, 1.0 / FPS).auto_substeps
                 substeps = max(substeps, *limits.values())
             sims = {kind: _simulator(n, kind, integrator, substeps, args.device) for kind in ("grid", "mesh")}
             wall = dict.fromkeys(sims, 0.0)
