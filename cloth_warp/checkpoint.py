@@ -163,6 +163,14 @@ def restore(sim, meta: dict, arrays: dict):
     m = sim.model
     if meta["worlds"] != m.world_count or arrays["particle_q"].shape != (m.particle_count, 3):
         raise SceneError("checkpoint", "it belongs to another scene: the model's size differs")
+    slots = sim.control.material_ke_host.shape
+    if arrays["material_ke"].shape != slots:
+        # Mesh material cloths had one material slot per edge before their triangle membrane (3 now).
+        raise SceneError(
+            "checkpoint",
+            f"it has {arrays['material_ke'].shape[0]} material slots where this model has {slots[0]}: written by "
+            "another scene, or by a cloth_warp whose mesh material cloths had edge springs; rerun from the start",
+        )
     if "cloth_mass" in arrays:
         cloth_mass = arrays["cloth_mass"]
     else:  # format 1

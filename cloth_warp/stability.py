@@ -6,7 +6,10 @@ its pair of particles), plus the bending operator ``B Q`` and its damping. The g
 ``ke (1 - L/l) (I - d d^T)`` of a stretched spring raises the highest frequency by about its strain: near the
 pins of a fine grid, where a single spring carries a cloth's weight, a tenth (measured: cotton at 33^2
 swinging onto a sphere, corner springs 10% long, ``lambda_max`` 9% above the rest shape's). A compressed
-spring's is negative and left out: that can only raise the estimate.
+spring's is negative and left out: that can only raise the estimate. A mesh material cloth's membrane triangles
+(``kernels/membrane.py``) enter with the blocks of its implicit solve, a stretched direction's geometric term like a
+spring's; the shear's second derivative ``sigma12`` (either sign) is left out, which can lower the estimate by about
+``G gamma / S`` of it (well under 1% for fabric, inside ``AUTO_SAFETY``).
 Position Verlet with the velocity taken as the last displacement over ``h``, and air drag as a factor
 ``e = exp(-drag h)`` on that displacement, is
 

@@ -278,3 +278,45 @@ def test_a_cotton_panel_settles_alike_in_both_integrators():
     assert rms(implicit, x0) > 0.1  # it fell
     assert rms(implicit, finer) < 1e-3
     assert rms(implicit, explicit) < 8e-3
+
+
+@pytest.mark.parametrize("integrator", ["verlet", "implicit"])
+def test_a_batch_copy_with_its_own_material_is_the_single_run_of_it(integrator):
+    """World 1 of a batch whose copies differ in S and G (``Simulator.set`` of the material fields) moves as a
+    one-world run of world 1's material: the membrane reads each world's own slots (to float32 rounding: 1e-6 m)."""
+    x0, faces = _flat_mesh(n=6, size=0.3)
+    pins = [[0], [5]]
+    soft = FABRIC.replace(stretch_stiffness=150.0, shear_stiffness=3.0)
+
+    def run(material, worlds, change=None):
+        cloth = Cloth(name="panel", vertices=x0, faces=faces, material=material, pin=pins)
+        scene = Scene(simulation=Simulation(fps=60, integrator=integrator, substeps=40), cloths=[cloth])
+        sim = Simulator.from_scene(scene, device="cpu", worlds=worlds)
+        if change:
+            for field, value in change.items():
+                sim.set(f"cloth.panel.material.{field}", value, world=1)
+        sim.step(10)
+        return sim.positions().reshape(worlds, -1, 3)
+
+    batch = run(FABRIC, 2, {"stretch_stiffness": 150.0, "shear_stiffness": 3.0})
+    single = run(soft, 1)[0]
+    assert np.abs(batch[1] - single).max() < 1e-6
+    assert np.abs(batch[0] - batch[1]).max() > 1e-3  # the copies really differ
+
+
+def test_a_checkpoint_with_other_material_slots_is_refused(tmp_path):
+    """A checkpoint whose material slots do not match the model (one written when a mesh material cloth had a slot
+    per edge spring) is refused with one line naming the checkpoint, not a numpy broadcast error."""
+    from cloth_warp.checkpoint import read_checkpoint, restore, save_checkpoint
+    from cloth_warp.errors import SceneError
+
+    x0, faces = _flat_mesh(n=4, size=0.3)
+    sim = Simulator(model_of([Cloth(name="panel", vertices=x0, faces=faces, material=FABRIC, pin=[[0]])], "cpu"))
+    path = str(tmp_path / "run.ckpt")
+    save_checkpoint(path, sim, "")
+    meta, arrays = read_checkpoint(path)
+    restore(sim, meta, arrays)  # its own is taken
+    edges = len(sim.model.springs_local)
+    arrays = {**arrays, "material_ke": np.ones(edges, np.float32), "material_kd": np.zeros(edges, np.float32)}
+    with pytest.raises(SceneError, match=f"checkpoint: it has {edges} material slots where this model has 3"):
+        restore(sim, meta, arrays)
