@@ -320,3 +320,25 @@ def test_a_checkpoint_with_other_material_slots_is_refused(tmp_path):
     arrays = {**arrays, "material_ke": np.ones(edges, np.float32), "material_kd": np.zeros(edges, np.float32)}
     with pytest.raises(SceneError, match=f"checkpoint: it has {edges} material slots where this model has 3"):
         restore(sim, meta, arrays)
+
+
+def test_a_mesh_cloth_after_a_grid_cloth_in_one_world_moves_as_it_does_alone():
+    """A grid material cloth and a mesh material cloth in one world (the mesh's particles and material slots
+    after the grid's), apart, explicit: each moves as it does alone (to float32 rounding: 1e-6 m for the mesh; 1e-5 m
+    for the grid, which alone walks its grid and beside the mesh its rows, another order of the same sums), so the
+    membrane reads the mesh's own offsets and the grid's cloth has none."""
+    x0, faces = _flat_mesh(n=6, size=0.3)
+    mesh = Cloth(name="panel", vertices=x0, faces=faces, material=FABRIC, pin=[[0], [5]])
+    grid = Cloth(name="sheet", resolution=(6, 6), size=(0.3, 0.3), center=(2.0, 1.0, 0.0), material=FABRIC,
+                 pin="top-corners")  # fmt: skip
+
+    def run(cloths):
+        scene = Scene(simulation=Simulation(fps=60, substeps=60), cloths=cloths)
+        sim = Simulator.from_scene(scene, device="cpu")
+        sim.step(10)
+        return sim.positions()
+
+    both = run([grid, mesh])
+    assert np.abs(both[36:] - run([mesh])).max() < 1e-6
+    assert np.abs(both[:36] - run([grid])).max() < 1e-5
+    assert np.abs(both[36:] - x0).max() > 1e-3  # the mesh moved
