@@ -320,7 +320,7 @@ def _simulate(args) -> int:
     if not args.quiet:
         m = sim.model
         print(
-            f"cloth-warp: {m.particle_count} particles, {m.spring_count} springs"
+            f"cloth-warp: {m.particle_count} particles, {_elements(m)}"
             + (f" in {m.world_count} copies" if m.world_count > 1 else "")
             + f", {sim.substeps_summary()}, {_count(frames, 'frame')} in {seconds:.2f} s "
             f"(setup {setup:.2f} s and kernel compilation {compile_s:.2f} s before), {sim.fps:g} fps -> {path}",
@@ -355,6 +355,16 @@ def _write_preview(args, preview, sim, path) -> int:
             f"cloth-warp: preview: {_preview_summary(written, len(images), sim.fps)} -> {args.preview}", file=sys.stderr
         )
     return 0
+
+
+def _elements(m) -> str:
+    """The model's force elements for the summary: its springs that carry a force, and the mesh material cloths'
+    membrane triangles (their edges, springs without stiffness, are not counted)."""
+    springs = int(m.force_springs_local.sum()) * m.world_count
+    text = f"{springs} springs"
+    if m.membrane is not None:
+        text += f", {len(m.membrane['area']) * m.world_count} membrane triangles"
+    return text
 
 
 def _count(n: int, noun: str) -> str:
