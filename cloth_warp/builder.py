@@ -18,7 +18,7 @@ import numpy as np
 from .bending import grid_bending_operator, mesh_bending_operator
 from .errors import SceneError
 from .material import MEMBRANE, NONE, SHEAR_MODULUS, TENSION, lumped_masses, slot_stiffness
-from .membrane import rest_frames
+from .membrane import rest_frames, triangle_uvs
 from .model import BEND, SHEAR, STRETCH, ClothInfo, GridLayout, HandleInfo, MeshColliderInfo, Model
 from .motion import Keyframes
 from .scene import Cloth, MeshCollider, Plane, Scene, Sphere, check_mesh_arrays
@@ -290,7 +290,7 @@ class ModelBuilder:
             self.material_kd.extend((cloth.material.damping * ke).tolist())
             self._add_bending(cloth, x, tris, start, len(self.cloths))
             if resolution is None:
-                dinv, area = rest_frames(x, tris)
+                dinv, area = rest_frames(x, tris, triangle_uvs(uvs, tris))
                 self.membrane.append((tris + start, dinv, area, material_start + MESH_MEMBRANE_SLOT))
         held = self._add_handles(cloth, x, resolution, start, mass)
         inv_mass = 1.0 / mass

@@ -18,9 +18,9 @@ The conversion (derivations in the README, "Materials"):
 - Mesh cloths: an orthotropic triangle membrane (``cloth_warp.membrane``, ``kernels/membrane.py``): each triangle's
   energy ``A/2 eps^T D eps`` with ``eps`` the warp's and the weft's stretch and the shear (``|f1| - 1``,
   ``|f2| - 1``, ``f1 . f2`` of its deformation gradient) and ``D = [[S, G, 0], [G, S, 0], [0, 0, G]]``, the grid
-  springs' continuum, in the triangle's warp (world x projected on it) and weft directions: tensile stiffness ``S``
-  and shear stiffness ``G`` exactly, on any triangulation. Its edges are listed as springs without stiffness: the
-  solvers' topology and the strain bounds' edges.
+  springs' continuum, in the triangle's warp (its UVs' u direction, else world x projected on it) and weft
+  directions: tensile stiffness ``S`` and shear stiffness ``G`` exactly, on any triangulation. Its edges are listed
+  as springs without stiffness: the solvers' topology and the strain bounds' edges.
 - Damping: ``kd = beta * ke`` for every spring and the membrane's moduli, ``beta * B`` for bending.
 
 Presets: only where a published measurement backs every number (``docs/fabric_data.md`` has the sources, the

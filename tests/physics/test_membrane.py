@@ -342,3 +342,44 @@ def test_a_mesh_cloth_after_a_grid_cloth_in_one_world_moves_as_it_does_alone():
     assert np.abs(both[36:] - run([mesh])).max() < 1e-6
     assert np.abs(both[:36] - run([grid])).max() < 1e-5
     assert np.abs(both[36:] - x0).max() > 1e-3  # the mesh moved
+
+
+@pytest.mark.parametrize("interpolation", ["vertex", "faceVarying"])
+def test_the_grain_follows_the_meshs_uvs(tmp_path, interpolation):
+    """A panel turned 45 degrees about the vertical, its UVs the unturned coordinates (as a DCC keeps a pattern's):
+    strained along its u direction it has the material's S (virtual work, as above), its warp from the UVs; the
+    same panel given as arrays (no UVs) takes its warp from the world x axis, and the same strain is then along its
+    bias: ``S / 2 + 3 G / 2``, 0.56 of S here."""
+    from pxr import Sdf, Usd, UsdGeom
+
+    flat, faces = _flat_mesh(seed=3)
+    uv = flat[:, [0, 2]].copy()
+    c, s_ = np.cos(np.pi / 4), np.sin(np.pi / 4)
+    turned = flat.copy()
+    turned[:, 0], turned[:, 2] = c * flat[:, 0] - s_ * flat[:, 2], s_ * flat[:, 0] + c * flat[:, 2]
+    path = str(tmp_path / "panel.usda")
+    stage = Usd.Stage.CreateNew(path)
+    mesh = UsdGeom.Mesh.Define(stage, "/panel")
+    mesh.CreatePointsAttr([tuple(p) for p in turned])
+    mesh.CreateFaceVertexCountsAttr([3] * len(faces))
+    mesh.CreateFaceVertexIndicesAttr(faces.ravel().tolist())
+    st = UsdGeom.PrimvarsAPI(mesh).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray, interpolation)
+    st.Set([tuple(q) for q in (uv if interpolation == "vertex" else uv[faces.ravel()])])
+    stage.Save()
+    u_dir = np.array([c, 0.0, s_])  # the panel's u axis in the world
+    eps, area = 1e-3, 0.4 * 0.4
+
+    def work(cloth):
+        model = model_of([cloth], "cpu")
+        x0 = model.initial_q.astype(np.float64)
+        along = x0 @ u_dir
+        x = x0 + eps * along[:, None] * u_dir
+        return -np.sum(_membrane_forces(model, x) * (along[:, None] * u_dir))
+
+    with_uvs = work(Cloth(name="panel", mesh=path, material=FABRIC))
+    assert with_uvs == pytest.approx(area * FABRIC.stretch_stiffness * eps, rel=1e-4)
+    without = work(Cloth(name="panel", vertices=turned, faces=faces, material=FABRIC))
+    # Along the bias: e11 = e22 = eps / 2, gamma = eps, so the stiffness is S / 2 + 3 G / 2 (to the strain's second
+    # order: 2e-3 relative at eps = 1e-3).
+    bias = FABRIC.stretch_stiffness / 2 + 1.5 * FABRIC.shear_stiffness
+    assert without == pytest.approx(area * bias * eps, rel=2e-3)
