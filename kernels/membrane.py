@@ -287,27 +287,6 @@ def membrane_coupling(
     return hb, hc, tv[(a + 1) % 3], tv[(a + 2) % 3]
 
 
-@wp.func
-def triangle_move_change(
-    mem: Membrane,
-    params: Params,
-    x: wp.array[wp.vec3],
-    x_n: wp.array[wp.vec3],
-    world: int,
-    t: int,
-    inv_h: float,
-    e0: wp.vec3,
-    e1: wp.vec3,
-    e2: wp.vec3,
-):
-    """The change of triangle ``t``'s terms when its corners move by ``e0, e1, e2``."""
-    base = world * params.particles_per_world
-    mb = world * params.materials_per_world
-    f1, f2, sigma, s, gs = triangle_state(mem, params, x, x_n, base, mb, t, inv_h)
-    d1, d2 = deformation(e0, e1, e2, mem.dinv[t])
-    return energy_change(f1, f2, d1, d2, sigma, s, gs) * mem.area[t]
-
-
 @wp.kernel
 def apply_membrane_operator(
     # Model:

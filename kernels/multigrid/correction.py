@@ -21,7 +21,7 @@ from cloth_warp.kernels.energy import (
     spring_change,
 )
 from cloth_warp.kernels.implicit_types import ControlIn, Substep, Sweeps, contact_clock, moved_to
-from cloth_warp.kernels.membrane import triangle_move_change
+from cloth_warp.kernels.membrane import deformation, energy_change, triangle_state
 from cloth_warp.kernels.self_collide import pair_members, planar_bounded
 
 from .hierarchy import (
@@ -205,9 +205,12 @@ def owned_springs_change(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, worl
 
 @wp.func(inline=True)
 def owned_triangles_change(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int, local: int, k0: int, k1: int):
-    """The change of the membrane triangles whose corner 0 is vertex ``local``, every corner moving by its share."""
+    """The change of the membrane triangles whose corner 0 is vertex ``local``, every corner moving by its share (the
+    triangle's state at ``x`` taken once for all the fractions)."""
     mem = m.bending.membrane
     inv_h = 1.0 / s.dt
+    base = world * c.params.particles_per_world
+    mb = world * c.params.materials_per_world
     for k in range(mem.offsets[local], mem.offsets[local + 1]):
         if mem.corner[k] == 0:
             t = mem.tri[k]
@@ -215,10 +218,13 @@ def owned_triangles_change(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, wo
             e0 = h.e[node_index(h, 0, world, tv[0])]
             e1 = h.e[node_index(h, 0, world, tv[1])]
             e2 = h.e[node_index(h, 0, world, tv[2])]
+            f1, f2, sigma, ks, kg = triangle_state(mem, c.params, s.x, s.x_n, base, mb, t, inv_h)
+            dinv = mem.dinv[t]
+            area = mem.area[t]
             for q in range(k0, k1):
                 r = step_fraction(q)
-                change = triangle_move_change(mem, c.params, s.x, s.x_n, world, t, inv_h, e0 * r, e1 * r, e2 * r)
-                add_change(h, world, q, change)
+                d1, d2 = deformation(e0 * r, e1 * r, e2 * r, dinv)
+                add_change(h, world, q, energy_change(f1, f2, d1, d2, sigma, ks, kg) * area)
     return 0
 
 
