@@ -14,6 +14,7 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
+from .colliders.mesh import vertex_corners
 from .kernels.membrane import Membrane
 
 STEEP = 0.9
@@ -70,14 +71,9 @@ def rest_frames(vertices: np.ndarray, faces: np.ndarray, uvs=None) -> tuple[np.n
 
 def vertex_rows(faces: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Each vertex's triangles as compressed rows over ``n`` vertices: ``(offsets, triangle, corner)``, a vertex's
-    triangles in their order."""
-    f = np.asarray(faces, np.int64)
-    owner = f.T.ravel()  # corner-major: corner c of triangle t at c * len(f) + t
-    tri = np.tile(np.arange(len(f)), 3)
-    corner = np.repeat(np.arange(3), len(f))
-    order = np.lexsort((tri, owner))
-    offsets = np.concatenate([[0], np.cumsum(np.bincount(owner, minlength=n))])
-    return offsets.astype(np.int32), tri[order].astype(np.int32), corner[order].astype(np.int32)
+    triangles in their order (the face corners at each vertex, :func:`~cloth_warp.colliders.mesh.vertex_corners`)."""
+    offsets, corners = vertex_corners(np.asarray(faces, np.int64), n)
+    return offsets, corners // 3, corners % 3
 
 
 def membrane_rows(model) -> Membrane:
