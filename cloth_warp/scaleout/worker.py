@@ -228,7 +228,7 @@ def _run(job: ShardJob, report) -> dict:
         "seconds": time.perf_counter() - started,
         "path": job.path,
         "substeps": sim.substeps,
-        "notes": list(getattr(sim.solver, "notes", ())),  # the batch's material notes are the driver's
+        "notes": sim.notes(),
         "warnings": sim.warnings(notes=False),
     }
 
