@@ -68,9 +68,9 @@ def mesh_layout(model, rows: list, notes: list | None = None) -> dict | None:
     cloth left without its grid, or given a grid wider than ``SPARSE_GRID`` median edges, gets a line in ``notes``.
 
     ``rows``: the compressed rows ``(offsets, neighbor)`` of every coupling (springs, bending, membrane, limited
-    edges). The
-    grid's spacing is twice the median edge and at least the longest coupling's rest length, so the nodes of any two
-    coupled vertices are within two of each other (the stencil's reach): checked, the spacing grown until it holds.
+    edges). The grid's spacing is twice the median edge and at least the longest coupling's rest length, so the nodes
+    of any two coupled vertices are within two of each other (the stencil's reach): checked, the spacing grown until
+    it holds.
     Returns the grid's ``size`` (n0, n1) and where it lies (node ``(i, j)`` at ``centre + (origin + spacing (i, j))
     axes``), each vertex's four ``nodes`` and ``weights``, each node's vertices (``fine_start``, ``fine``,
     ``fine_weight``), each vertex's neighbours in its stencil's slots (``slot_vertex``) and the slot of every entry
