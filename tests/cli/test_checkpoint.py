@@ -1,6 +1,9 @@
 """Checkpoint and resume: bitwise identical on the CPU, refused for another scene or a corrupted file."""
 
 import shutil
+import struct
+import zipfile
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -59,6 +62,16 @@ def test_resume_is_bitwise_identical_on_cpu(first_part, tmp_path):
         assert np.array_equal(_points(tmp_path / "rest.usdc", t), _points(tmp_path / "full.usdc", t))
 
 
+def _member_data_end(path, name: str) -> int:
+    """Where the data of member ``name`` of the zip (an ``.npz``) ends in the file: a byte before it is the array's,
+    not a header's (a byte flipped in a header's date field goes unnoticed)."""
+    with zipfile.ZipFile(path) as z:
+        info = z.getinfo(name)
+    raw = Path(path).read_bytes()
+    name_length, extra_length = struct.unpack("<HH", raw[info.header_offset + 26 : info.header_offset + 30])
+    return info.header_offset + 30 + name_length + extra_length + info.compress_size
+
+
 def test_checkpoint_of_another_scene_or_corrupted_is_refused(first_part, tmp_path):
     shutil.copytree(first_part, tmp_path, dirs_exist_ok=True)
     (tmp_path / "other.toml").write_text(SCENE.replace("radius = 0.25", "radius = 0.3"))
@@ -71,7 +84,7 @@ def test_checkpoint_of_another_scene_or_corrupted_is_refused(first_part, tmp_pat
         == 0
     )
     data = bytearray((tmp_path / "ck.npz").read_bytes())
-    data[len(data) // 2] ^= 0xFF
+    data[_member_data_end(tmp_path / "ck.npz", "particle_q.npy") - 5] ^= 0xFF  # a byte of a position
     (tmp_path / "bad.npz").write_bytes(bytes(data))
     result = _cli("resume", "bad.npz", "--out", "c.usda", cwd=tmp_path)
     assert result.returncode == 2 and ("corrupted" in result.stderr)
