@@ -73,6 +73,7 @@ def save_checkpoint(path: str, sim, scene_source: str, base_dir: str = "."):
     arrays = {
         "particle_q": snap.particle_q,
         "particle_dq": snap.particle_dq,
+        "particle_dq_prev": snap.particle_dq_prev,
         "material_ke": control.material_ke,
         "material_kd": control.material_kd,
         "inv_mass": control.inv_mass,
@@ -204,6 +205,7 @@ def restore(sim, meta: dict, arrays: dict):
         Snapshot(
             particle_q=arrays["particle_q"],
             particle_dq=arrays["particle_dq"],
+            particle_dq_prev=arrays.get("particle_dq_prev"),  # none in older checkpoints: a steady motion
             frame=int(meta["frame"]),
             time=float(meta["time"]),
             substeps=int(meta["substeps"]),

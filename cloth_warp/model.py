@@ -359,13 +359,19 @@ class State:
     Attributes:
         particle_q: positions [m], shape (particle_count,), vec3.
         particle_dq: displacement over the last substep [m], ``q - q_prev``, shape (particle_count,), vec3.
+        particle_dq_prev: displacement over the substep before it [m] (the implicit integrator's BDF2 reads two
+            steps of history; the explicit solvers leave it alone), shape (particle_count,), vec3.
     """
 
     def __init__(self, model: Model):
         d = model.device
         self.particle_q = wp.array(model.initial_q, dtype=wp.vec3, device=d)
         self.particle_dq = wp.zeros(model.particle_count, dtype=wp.vec3, device=d)
+        self.particle_dq_prev = wp.zeros(model.particle_count, dtype=wp.vec3, device=d)
 
     def set_velocity(self, velocity: np.ndarray, dt: float):
-        """Sets the displacement so that the state moves at ``velocity`` [m/s] with substep ``dt`` [s]."""
-        self.particle_dq.assign((np.asarray(velocity, np.float32) * np.float32(dt)).astype(np.float32))
+        """Sets the displacement so that the state moves at ``velocity`` [m/s] with substep ``dt`` [s], and has
+        moved so (its history: a steady motion)."""
+        dq = (np.asarray(velocity, np.float32) * np.float32(dt)).astype(np.float32)
+        self.particle_dq.assign(dq)
+        self.particle_dq_prev.assign(dq)

@@ -80,6 +80,13 @@ class Snapshot:
     control: ControlSnapshot
     counters: dict = field(default_factory=dict)
     """What the run has counted so far (:meth:`Simulator.counters`): frames redone, the passes' counters."""
+    particle_dq_prev: np.ndarray | None = None
+    """Displacements over the substep before the last [m] (None: as ``particle_dq``, a steady motion)."""
+
+
+def _state_arrays(state) -> tuple:
+    """What a state holds, in order: positions, displacement, the displacement before it."""
+    return state.particle_q, state.particle_dq, state.particle_dq_prev
 
 
 def _add_passes(solver, model, contacts: Contacts):
@@ -117,6 +124,8 @@ class Simulator(SimulatorResults):
         iterations: most vertex block descent sweeps a substep of the implicit integrator (default 200).
         tolerance: the residual the implicit integrator sweeps each substep to (default 0.03, relative to the
             step's motion; see :mod:`cloth_warp.solvers.implicit`).
+        scheme: the implicit integrator's time discretisation, ``"euler"`` (backward Euler, the default) or
+            ``"bdf2"`` (second order, less damping; :mod:`cloth_warp.solvers.implicit`).
         self_collision: every cloth collides with itself and the other cloths of its batch copy
             (:class:`~cloth_warp.self_collision.SelfCollision`).
         redo: redo a frame that turns non-finite or runs away from its start with twice the substeps (up to
@@ -144,6 +153,7 @@ class Simulator(SimulatorResults):
         integrator: str = "verlet",
         iterations: int | None = None,
         tolerance: float | None = None,
+        scheme: str | None = None,
         self_collision: bool = False,
         redo: bool | None = None,
         wind=(0.0, 0.0, 0.0),
@@ -158,7 +168,7 @@ class Simulator(SimulatorResults):
         self.control = model.control(
             gravity=gravity, drag=drag, frame_dt=self.frame_dt, wind=wind, aerodynamics=aerodynamics
         )
-        options = {"layout": layout, "iterations": iterations, "tolerance": tolerance}
+        options = {"layout": layout, "iterations": iterations, "tolerance": tolerance, "scheme": scheme}
         options = {k: v for k, v in options.items() if v is not None}
         self.solver = make_solver(
             method, model, self.control, integrator=integrator, deterministic=deterministic, **options
@@ -211,6 +221,7 @@ class Simulator(SimulatorResults):
             integrator=sim.integrator,
             iterations=sim.iterations,
             tolerance=sim.tolerance,
+            scheme=sim.scheme,
             self_collision=sim.self_collision,
             wind=sim.wind,
             aerodynamics={k: getattr(sim, k) for k in AERO_DEFAULTS},
@@ -248,15 +259,16 @@ class Simulator(SimulatorResults):
         if n == self.substeps:
             return
         if self.substeps:
-            # Keep velocities: the state stores displacements per substep.
+            # Keep velocities: the state stores displacements per substep (and the one before, the same way).
             for s in self.states:
-                wp.launch(
-                    linalg.scale_vec3,
-                    dim=self.model.particle_count,
-                    inputs=[s.particle_dq, self.substeps / n],
-                    outputs=[s.particle_dq],
-                    device=self.device,
-                )
+                for dq in (s.particle_dq, s.particle_dq_prev):
+                    wp.launch(
+                        linalg.scale_vec3,
+                        dim=self.model.particle_count,
+                        inputs=[dq, self.substeps / n],
+                        outputs=[dq],
+                        device=self.device,
+                    )
         self.substeps = n
         self._graphs.clear()
         self._checks.clear()
@@ -383,9 +395,9 @@ class Simulator(SimulatorResults):
         state = self.state
         kept = self.__dict__.get("_frame_start")
         if kept is None:
-            kept = self._frame_start = (wp.empty_like(state.particle_q), wp.empty_like(state.particle_dq))
-        wp.copy(kept[0], state.particle_q)
-        wp.copy(kept[1], state.particle_dq)
+            kept = self._frame_start = tuple(wp.empty_like(a) for a in _state_arrays(state))
+        for kept_array, array in zip(kept, _state_arrays(state), strict=True):
+            wp.copy(kept_array, array)
         passes = {p.name: p.counters() for p in self.solver.passes if hasattr(p, "counters")}
         return self.cur, passes
 
@@ -395,8 +407,8 @@ class Simulator(SimulatorResults):
         self.frame -= 1
         self.time = self.frame * self.frame_dt
         self.cur = cur
-        wp.copy(self.states[cur].particle_q, self._frame_start[0])
-        wp.copy(self.states[cur].particle_dq, self._frame_start[1])
+        for array, kept_array in zip(_state_arrays(self.states[cur]), self._frame_start, strict=True):
+            wp.copy(array, kept_array)
         self._first_bad.fill_(_NO_BAD)
         for p in self.solver.passes:
             if hasattr(p, "restore_counters"):
@@ -448,6 +460,7 @@ class Simulator(SimulatorResults):
         return Snapshot(
             particle_q=self.state.particle_q.numpy().copy(),
             particle_dq=self.state.particle_dq.numpy().copy(),
+            particle_dq_prev=self.state.particle_dq_prev.numpy().copy(),
             frame=self.frame,
             time=self.time,
             substeps=self.substeps,
@@ -467,6 +480,8 @@ class Simulator(SimulatorResults):
         self.cur = 0
         self.states[0].particle_q.assign(snapshot.particle_q)
         self.states[0].particle_dq.assign(snapshot.particle_dq)
+        prev = snapshot.particle_dq_prev
+        self.states[0].particle_dq_prev.assign(snapshot.particle_dq if prev is None else prev)
         self.frame = int(snapshot.frame)
         self.time = float(snapshot.time)
         self.control.begin_frame(self.frame)

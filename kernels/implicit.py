@@ -66,6 +66,7 @@ from .implicit_types import (
     Solve,
     Substep,
     Sweeps,
+    inertia_weight,
     moved_to,
 )
 from .params import Params
@@ -93,9 +94,11 @@ is within ``tolerance * MOTION_CEILING`` of the spacing (3e-3 at the default tol
 
 
 @wp.func
-def inertial_target(params: Params, dq: wp.vec3, i: int, dt: float):
-    """``(y, u0)`` of particle ``i``, displacements from ``x_n``: the inertial target's ``decay dq_n + g h^2`` and the
-    first guess's ``decay dq_n`` (a pinned particle's zero, twice)."""
+def inertial_target(params: Params, dq: wp.vec3, dq_p: wp.vec3, order: int, i: int, dt: float):
+    """``(y, u0)`` of particle ``i``, displacements from ``x_n``: the inertial target and the first guess, the
+    extrapolation ``decay dq_n`` (backward Euler) or ``decay (3 dq_n - dq_p) / 2`` (BDF2, from two steps of history),
+    the target with gravity's ``g h^2`` (over the inertia weight, 2 for BDF2) added; a pinned particle's zero,
+    twice."""
     y = wp.vec3(0.0)
     u0 = wp.vec3(0.0)
     if params.inv_mass[i] != 0.0:
@@ -104,8 +107,13 @@ def inertial_target(params: Params, dq: wp.vec3, i: int, dt: float):
         drag = params.drag[world]
         if drag > 0.0:
             decay = wp.exp(-drag * dt)
-        u0 = dq * decay
-        y = u0 + params.gravity[world] * (dt * dt)
+        h2 = dt * dt
+        if order == 2:
+            u0 = (1.5 * dq - 0.5 * dq_p) * decay
+            h2 = 0.5 * h2
+        else:
+            u0 = dq * decay
+        y = u0 + params.gravity[world] * h2
     return y, u0
 
 
@@ -122,7 +130,7 @@ def begin_vertex(air: Air, c: ControlIn, s: Substep, i: int):
     dq_in = s.dq_n
     dt = s.dt
     qi = q_in[i]
-    yi, u0 = inertial_target(params, dq_in[i], i, dt)
+    yi, u0 = inertial_target(params, dq_in[i], s.dq_p[i], s.order, i, dt)
     x0 = qi + u0
     ppw = params.particles_per_world
     world = i // ppw
@@ -171,7 +179,7 @@ def vbd_vertex(m: Sweeps, c: ControlIn, s: Substep, world: int, local: int):
     w = c.params.inv_mass[i]
     if w == 0.0:
         return 0
-    m_h2 = 1.0 / (w * s.dt * s.dt)
+    m_h2 = inertia_weight(s) / (w * s.dt * s.dt)
     g, hess, g_q, h_q, touching, load = vertex_system(m, c, s, world, local, m_h2)
     m.solve.load[i] = load
     newton = -(wp.inverse(hess) * g)
@@ -226,7 +234,8 @@ def feasible_step(colliders: Colliders, sc: SelfContacts, params: Params, world:
 
 
 @wp.func(inline=True)
-def update_edge(limits: Limits, params: Params, solve: Solve, x: wp.array[wp.vec3], dt: float, g: int):
+def update_edge(limits: Limits, params: Params, solve: Solve, x: wp.array[wp.vec3], dt: float, inertia: float,
+                g: int):  # fmt: skip
     """The multiplier update of limited edge ``g`` (over all worlds) after a sweep, ``lam <- max(0, lam + k C)``, and
     its stretch past the bound (relative to the bound) into the world's violation."""
     world = g // limits.edges_per_world
@@ -244,7 +253,7 @@ def update_edge(limits: Limits, params: Params, solve: Solve, x: wp.array[wp.vec
     rest = limits.edge_rest[e]
     limit = limits.edge_limit[e]
     c = length - rest * (1.0 + limit)
-    m_h2 = 2.0 / ((wa + wb) * dt * dt)
+    m_h2 = 2.0 * inertia / ((wa + wb) * dt * dt)
     k = edge_penalty(limits, params, e, world * params.materials_per_world, m_h2)
     limits.edge_lambda[g] = wp.max(0.0, limits.edge_lambda[g] + k * c)
     wp.atomic_max(solve.violation, world, c / (rest * limit))
@@ -252,7 +261,8 @@ def update_edge(limits: Limits, params: Params, solve: Solve, x: wp.array[wp.vec
 
 
 @wp.func(inline=True)
-def update_tethers(limits: Limits, params: Params, solve: Solve, x: wp.array[wp.vec3], dt: float, i: int):
+def update_tethers(limits: Limits, params: Params, solve: Solve, x: wp.array[wp.vec3], dt: float, inertia: float,
+                   i: int):  # fmt: skip
     """The multiplier updates of particle ``i``'s tethers after a sweep (as :func:`update_edge`)."""
     if limits.tethers_per_world == 0:
         return 0
@@ -265,7 +275,7 @@ def update_tethers(limits: Limits, params: Params, solve: Solve, x: wp.array[wp.
         return 0
     local = i - world * ppw
     base = world * ppw
-    m_h2 = 1.0 / (w * dt * dt)
+    m_h2 = inertia / (w * dt * dt)
     tb = world * limits.tethers_per_world
     for k in range(limits.tether_offsets[local], limits.tether_offsets[local + 1]):
         rest = limits.tether_rest[k]
@@ -325,18 +335,25 @@ def finish_check(solve: Solve):
 def end_vertex(c: ControlIn, s: Substep, i: int):
     """The step's displacement ``u``; restitution for a collider the vertex came in against; the position
     projected out of the colliders (the barrier leaves it up to a micrometre inside), which the displacement does
-    not see. A pinned particle stays; a held one is at its target, its move the displacement."""
+    not see. A pinned particle stays; a held one is at its target, its move the displacement.
+
+    The history BDF2 reads next (``dq_p_out``) is this step's ``dq_n``, but for a vertex that came in against a
+    collider: its motion along the collider's normal is set to the step's own, as if it had moved so before. A
+    multistep scheme extrapolates the velocity it had; an impact stops the vertex within a step, and the history of
+    its fall would carry it back out (half the approach: a bounce the contact did not make)."""
     params = c.params
     colliders = c.colliders
     alpha = s.alpha
     x = s.x
     dq_out = s.dq_out
     xn = s.x_n[i]
+    history = s.dq_n[i]
     world = i // params.particles_per_world
     if params.inv_mass[i] == 0.0:
         q, dq = hold_particle(c.handles, i - world * params.particles_per_world, world, xn, alpha)
         x[i] = q
         dq_out[i] = dq
+        s.dq_p_out[i] = history
         return 0
     q = x[i]
     dq = s.u[i]
@@ -345,11 +362,15 @@ def end_vertex(c: ControlIn, s: Substep, i: int):
         r = params.radius[i]
         for k in range(count):
             d, n, v, _mu, e = query_collider(colliders, world, k, i, q, r, alpha, s.frame_dt)
-            if e > 0.0 and d < contact_band(r):
-                dq = bounce(dq, s.dq_n[i], v * s.dt, n, e)
+            if d < contact_band(r):
+                if e > 0.0:
+                    dq = bounce(dq, s.dq_n[i], v * s.dt, n, e)
+                if wp.dot(s.dq_n[i] - v * s.dt, n) < 0.0:
+                    history = history + n * (wp.dot(dq, n) - wp.dot(history, n))
         q = project_out_particle(colliders, i, q, r, world, alpha)
     x[i] = q
     dq_out[i] = dq
+    s.dq_p_out[i] = history
     return 0
 
 
@@ -425,9 +446,9 @@ def limits_stage(m: Sweeps, c: ControlIn, s: Substep, color: int, item: int):
     """Items ``< edges``: a limited edge's multiplier (every world's edges); after them, a particle's tethers."""
     edges = m.limits.edges_per_world * s.sizes[WORLDS]
     if item < edges:
-        update_edge(m.limits, c.params, m.solve, s.x, s.dt, item)
+        update_edge(m.limits, c.params, m.solve, s.x, s.dt, inertia_weight(s), item)
     else:
-        update_tethers(m.limits, c.params, m.solve, s.x, s.dt, item - edges)
+        update_tethers(m.limits, c.params, m.solve, s.x, s.dt, inertia_weight(s), item - edges)
     return 0
 
 

@@ -112,12 +112,18 @@ class Substep:
 
     x_n: wp.array[wp.vec3]
     dq_n: wp.array[wp.vec3]
+    dq_p: wp.array[wp.vec3]
+    """The displacement over the substep before ``dq_n``'s, ``x_{n-1} - x_{n-2}`` (BDF2's second step of history)."""
     y: wp.array[wp.vec3]
     """The inertial target's displacement from ``x_n``."""
     x: wp.array[wp.vec3]
     u: wp.array[wp.vec3]
     """The iterate's displacement from ``x_n``."""
     dq_out: wp.array[wp.vec3]
+    dq_p_out: wp.array[wp.vec3]
+    """Where the last stage writes ``dq_n``: the next substep's ``dq_p``."""
+    order: int
+    """The scheme: 1 backward Euler, 2 BDF2 (:func:`inertia_weight`, :func:`damping_rate`)."""
     dt: float
     alpha: float
     frame_dt: float
@@ -131,6 +137,44 @@ def moved_to(x: wp.vec3, u: wp.vec3, p: wp.vec3, xp: wp.vec3):
     if xp[0] == p[0] and xp[1] == p[1] and xp[2] == p[2]:
         return u
     return xp - x
+
+
+@wp.func(inline=True)
+def inertia_weight(s: Substep):
+    """The weight of the inertia term ``M (u - y) / h^2``: 1 for backward Euler, 2 for BDF2 (its acceleration
+    ``(2 x_{n+1} - 5 x_n + 4 x_{n-1} - x_{n-2}) / h^2``)."""
+    if s.order == 2:
+        return 2.0
+    return 1.0
+
+
+@wp.func(inline=True)
+def damping_rate(s: Substep):
+    """What a damping term's velocity is of its motion from its reference: ``1 / h`` (backward Euler, ``v = u / h``)
+    or ``3 / (2 h)`` (BDF2, ``v = (3 u - dq_n) / (2 h)``)."""
+    if s.order == 2:
+        return 1.5 / s.dt
+    return 1.0 / s.dt
+
+
+@wp.func(inline=True)
+def damping_offset(s: Substep, i: int):
+    """The displacement from ``x_n`` that particle ``i``'s damping velocity is measured from: none (backward Euler)
+    or ``dq_n / 3`` (BDF2)."""
+    if s.order == 2:
+        return s.dq_n[i] * (1.0 / 3.0)
+    return wp.vec3(0.0)
+
+
+@wp.func(inline=True)
+def reference_length(s: Substep, i: int, j: int):
+    """The length of spring ``(i, j)`` its damping measures the change from: its length at the start, ``l_n``
+    (backward Euler), or BDF2's ``(4 l_n - l_{n-1}) / 3``."""
+    ln = wp.length(s.x_n[i] - s.x_n[j])
+    if s.order == 2:
+        lp = wp.length((s.x_n[i] - s.dq_n[i]) - (s.x_n[j] - s.dq_n[j]))
+        return (4.0 * ln - lp) * (1.0 / 3.0)
+    return ln
 
 
 @wp.func(inline=True)

@@ -204,27 +204,46 @@ def triangle_state(
     params: Params,
     x: wp.array[wp.vec3],
     x_n: wp.array[wp.vec3],
+    dq_n: wp.array[wp.vec3],
+    order: int,
     base: int,
     mb: int,
     t: int,
     inv_h: float,
 ):
-    """Triangle ``t`` in a backward Euler substep at the iterate ``x`` (start ``x_n``): ``(f1, f2, sigma, s, g)``,
-    the stress of its energy and damping potential together, and the moduli of their Hessian (``S + beta S / h``,
-    ``G + beta G / h``)."""
+    """Triangle ``t`` in an implicit substep at the iterate ``x`` (start ``x_n``, last displacement ``dq_n``):
+    ``(f1, f2, sigma, s, g)``, the stress of its energy and damping potential together, and the moduli of their
+    Hessian (``S + beta S rate``, ``G + beta G rate``). The damping acts on the strain's rate ``(eps - eps_ref) rate``
+    (``rate = inv_h``): backward Euler's (``order`` 1) from the start's strain, BDF2's (``order`` 2) from ``(4 eps_n -
+    eps_{n-1}) / 3``, the strain one substep earlier at ``x_n - dq_n``."""
     tv = mem.vertices[t]
     dinv = mem.dinv[t]
-    f1, f2 = deformation(x[base + tv[0]], x[base + tv[1]], x[base + tv[2]], dinv)
-    n1, n2 = deformation(x_n[base + tv[0]], x_n[base + tv[1]], x_n[base + tv[2]], dinv)
+    a = base + tv[0]
+    b = base + tv[1]
+    c = base + tv[2]
+    f1, f2 = deformation(x[a], x[b], x[c], dinv)
+    n1, n2 = deformation(x_n[a], x_n[b], x_n[c], dinv)
     eps = membrane_strain(f1, f2)
+    eps_ref = membrane_strain(n1, n2)
+    if order == 2:
+        p1, p2 = deformation(x_n[a] - dq_n[a], x_n[b] - dq_n[b], x_n[c] - dq_n[c], dinv)
+        eps_ref = (4.0 * eps_ref - membrane_strain(p1, p2)) * (1.0 / 3.0)
     s, g, sd, gd = moduli(params, mb + mem.material[t])
-    sigma = stress(eps, s, g) + stress(eps - membrane_strain(n1, n2), sd * inv_h, gd * inv_h)
+    sigma = stress(eps, s, g) + stress(eps - eps_ref, sd * inv_h, gd * inv_h)
     return f1, f2, sigma, s + sd * inv_h, g + gd * inv_h
 
 
 @wp.func
 def membrane_vertex(
-    mem: Membrane, params: Params, x: wp.array[wp.vec3], x_n: wp.array[wp.vec3], world: int, local: int, inv_h: float
+    mem: Membrane,
+    params: Params,
+    x: wp.array[wp.vec3],
+    x_n: wp.array[wp.vec3],
+    dq_n: wp.array[wp.vec3],
+    order: int,
+    world: int,
+    local: int,
+    inv_h: float,
 ):
     """Gradient and (positive semi-definite) Hessian block of vertex ``local``'s membrane terms in a substep."""
     base = world * params.particles_per_world
@@ -233,7 +252,7 @@ def membrane_vertex(
     hess = wp.mat33(0.0)
     for k in range(mem.offsets[local], mem.offsets[local + 1]):
         t = mem.tri[k]
-        f1, f2, sigma, s, gs = triangle_state(mem, params, x, x_n, base, mb, t, inv_h)
+        f1, f2, sigma, s, gs = triangle_state(mem, params, x, x_n, dq_n, order, base, mb, t, inv_h)
         b = corner_weights(mem.dinv[t], mem.corner[k])
         area = mem.area[t]
         g += corner_gradient(f1, f2, b, sigma) * area
@@ -247,6 +266,8 @@ def membrane_change(
     params: Params,
     x: wp.array[wp.vec3],
     x_n: wp.array[wp.vec3],
+    dq_n: wp.array[wp.vec3],
+    order: int,
     world: int,
     local: int,
     inv_h: float,
@@ -260,7 +281,7 @@ def membrane_change(
     change = float(0.0)  # noqa: UP018 - a Warp variable the loop changes, not a constant
     for k in range(mem.offsets[local], mem.offsets[local + 1]):
         t = mem.tri[k]
-        f1, f2, sigma, s, gs = triangle_state(mem, params, x, x_n, base, mb, t, inv_h)
+        f1, f2, sigma, s, gs = triangle_state(mem, params, x, x_n, dq_n, order, base, mb, t, inv_h)
         b = corner_weights(mem.dinv[t], mem.corner[k])
         change += energy_change(f1, f2, step * b[0], step * b[1], sigma, s, gs) * mem.area[t]
     return change
@@ -268,7 +289,15 @@ def membrane_change(
 
 @wp.func
 def membrane_coupling(
-    mem: Membrane, params: Params, x: wp.array[wp.vec3], x_n: wp.array[wp.vec3], world: int, k: int, inv_h: float
+    mem: Membrane,
+    params: Params,
+    x: wp.array[wp.vec3],
+    x_n: wp.array[wp.vec3],
+    dq_n: wp.array[wp.vec3],
+    order: int,
+    world: int,
+    k: int,
+    inv_h: float,
 ):
     """Row entry ``k``'s triangle seen from its vertex ``a``: the Hessian blocks ``(H_ab, H_ac)`` coupling it to the
     triangle's next two corners ``b = a + 1``, ``c = a + 2`` (mod 3), and their vertices (local)."""
@@ -276,7 +305,7 @@ def membrane_coupling(
     mb = world * params.materials_per_world
     t = mem.tri[k]
     a = mem.corner[k]
-    f1, f2, sigma, s, gs = triangle_state(mem, params, x, x_n, base, mb, t, inv_h)
+    f1, f2, sigma, s, gs = triangle_state(mem, params, x, x_n, dq_n, order, base, mb, t, inv_h)
     dinv = mem.dinv[t]
     ba = corner_weights(dinv, a)
     pos = tension(f1, f2, sigma)

@@ -10,7 +10,16 @@ import warp as wp
 from .collide import collider_count
 from .contact_energy import collider_blocks, collider_change, self_contact_blocks, self_contact_change
 from .energy import LIMIT_STIFFNESS, edge_penalty, limit_blocks, limit_change, spring_block, spring_change
-from .implicit_types import ControlIn, Substep, Sweeps, contact_clock
+from .implicit_types import (
+    ControlIn,
+    Substep,
+    Sweeps,
+    contact_clock,
+    damping_offset,
+    damping_rate,
+    inertia_weight,
+    reference_length,
+)
 from .membrane import membrane_change, membrane_vertex
 
 # Functions only (compiled into the modules that call them, with their options).
@@ -27,25 +36,27 @@ def local_change(
     base = world * c.params.particles_per_world
     i = base + local
     xi = s.x[i]
-    xni = s.x_n[i]
     dxi = s.u[i]
-    inv_h = 1.0 / s.dt
+    rate = damping_rate(s)
     mb = world * c.params.materials_per_world
     change = float(0.0)  # noqa: UP018 - a Warp variable the loops change, not a constant
     for k in range(m.adjacency.offsets[local], m.adjacency.offsets[local + 1]):
         j = base + m.adjacency.neighbor[k]
         mat = mb + m.adjacency.material[k]
-        change += spring_change(xi - s.x[j], step, m.adjacency.rest[k], wp.length(xni - s.x_n[j]),
-                                c.params.material_ke[mat], c.params.material_kd[mat] * inv_h)  # fmt: skip
+        change += spring_change(xi - s.x[j], step, m.adjacency.rest[k], reference_length(s, i, j),
+                                c.params.material_ke[mat], c.params.material_kd[mat] * rate)  # fmt: skip
     if m.bending.membrane.offsets.shape[0] > 1:
-        change += membrane_change(m.bending.membrane, c.params, s.x, s.x_n, world, local, inv_h, step)
+        change += membrane_change(m.bending.membrane, c.params, s.x, s.x_n, s.dq_n, s.order, world, local, rate,
+                                  step)  # fmt: skip
     if collider_count(c.colliders, world) > 0:
         clock = contact_clock(s)
-        change += collider_change(c.colliders, clock, i, xi, dxi, step, c.params.radius[i], m_h2 * s.dt * s.dt,
-                                  world, load)  # fmt: skip
+        mass = m_h2 * s.dt * s.dt / inertia_weight(s)
+        change += collider_change(c.colliders, clock, i, xi, dxi, step, c.params.radius[i], mass, world, load)
     if m.air.enabled != 0:
         ca = m.air.c[i]
-        change += wp.dot(ca * dxi * inv_h - m.air.b[i], step) + 0.5 * inv_h * wp.dot(step, ca * step)
+        change += wp.dot(ca * (dxi - damping_offset(s, i)) * rate - m.air.b[i], step) + 0.5 * rate * wp.dot(
+            step, ca * step
+        )
     if m.limits.edges_per_world > 0:
         eb = world * m.limits.edges_per_world
         for k in range(m.limits.offsets[local], m.limits.offsets[local + 1]):
@@ -73,9 +84,8 @@ def vertex_system(m: Sweeps, c: ControlIn, s: Substep, world: int, local: int, m
     is in a collider's contact band, and the gradient of its terms but the colliders' (their friction's load)."""
     base = world * c.params.particles_per_world
     i = base + local
-    inv_h = 1.0 / s.dt
+    rate = damping_rate(s)
     xi = s.x[i]
-    xni = s.x_n[i]
     dxi = s.u[i]
     g_q = m_h2 * (dxi - s.y[i])
     h_q = m_h2
@@ -85,24 +95,26 @@ def vertex_system(m: Sweeps, c: ControlIn, s: Substep, world: int, local: int, m
     for k in range(m.adjacency.offsets[local], m.adjacency.offsets[local + 1]):
         j = base + m.adjacency.neighbor[k]
         mat = mb + m.adjacency.material[k]
-        gs, hs = spring_block(xi, s.x[j], m.adjacency.rest[k], wp.length(xni - s.x_n[j]), c.params.material_ke[mat],
-                              c.params.material_kd[mat] * inv_h)  # fmt: skip
+        gs, hs = spring_block(xi, s.x[j], m.adjacency.rest[k], reference_length(s, i, j), c.params.material_ke[mat],
+                              c.params.material_kd[mat] * rate)  # fmt: skip
         g += gs
         hess += hs
     if m.bending.membrane.offsets.shape[0] > 1:
-        gm, hm = membrane_vertex(m.bending.membrane, c.params, s.x, s.x_n, world, local, inv_h)
+        gm, hm = membrane_vertex(m.bending.membrane, c.params, s.x, s.x_n, s.dq_n, s.order, world, local, rate)
         g += gm
         hess += hm
     if m.bending.offsets.shape[0] > 1:
         cb = world * c.params.cloths_per_world + m.bending.cloth[local]
         kb = c.params.bend_ke[cb]
-        kb_h = c.params.bend_kd[cb] * inv_h
+        kb_h = c.params.bend_kd[cb] * rate
+        di = dxi - damping_offset(s, i)
         diag = float(0.0)  # noqa: UP018 - a Warp variable the loop changes, not a constant
         for k in range(m.bending.offsets[local], m.bending.offsets[local + 1]):
             j = base + m.bending.neighbor[k]
             qij = m.bending.weight[k]
-            # (Q z)_i = sum_j Q_ij (z_j - z_i): bending of x, Rayleigh damping of the displacement.
-            g_q += qij * (kb * (s.x[j] - xi) + kb_h * (s.u[j] - dxi))
+            # (Q z)_i = sum_j Q_ij (z_j - z_i): bending of x, Rayleigh damping of the displacement (from its
+            # reference: the scheme's velocity is rate times it).
+            g_q += qij * (kb * (s.x[j] - xi) + kb_h * ((s.u[j] - damping_offset(s, j)) - di))
             diag -= qij
         h_q += (kb + kb_h) * diag
     if m.limits.edges_per_world + m.limits.tethers_per_world > 0:
@@ -115,15 +127,15 @@ def vertex_system(m: Sweeps, c: ControlIn, s: Substep, world: int, local: int, m
         hess += hp
     if m.air.enabled != 0:
         ca = m.air.c[i]
-        g += ca * dxi * inv_h - m.air.b[i]
-        hess += ca * inv_h
+        g += ca * (dxi - damping_offset(s, i)) * rate - m.air.b[i]
+        hess += ca * rate
     # The colliders last: their friction's normal force is the inward part of every other term's force.
     load = g + g_q
     touching = int(0)  # noqa: UP018 - a Warp variable the loop changes, not a constant
     if collider_count(c.colliders, world) > 0:
         clock = contact_clock(s)
-        gc, hc, touching = collider_blocks(c.colliders, clock, i, xi, dxi, c.params.radius[i], m_h2 * s.dt * s.dt,
-                                           world, load)  # fmt: skip
+        mass = m_h2 * s.dt * s.dt / inertia_weight(s)
+        gc, hc, touching = collider_blocks(c.colliders, clock, i, xi, dxi, c.params.radius[i], mass, world, load)
         g += gc
         hess += hc
     g += g_q

@@ -59,6 +59,10 @@ class Simulation:
     tolerance: float | None = None
     """The residual the implicit integrator sweeps each substep to: no vertex's own Newton correction above this
     fraction of the step's largest motion, both per rest spacing (default 0.03; :mod:`cloth_warp.solvers.implicit`)."""
+    scheme: str = "euler"
+    """The implicit integrator's time discretisation: ``"euler"`` (backward Euler, first order: it damps a mode of
+    frequency ``w`` by ``exp(-w^2 h / 2)`` a second) or ``"bdf2"`` (second order: ``exp(-w^4 h^3 / 2)``, so a swing
+    keeps its energy as with the explicit solver; the README's "The implicit integrator" says when to choose it)."""
     wind: tuple[float, float, float] = (0.0, 0.0, 0.0)
     """Wind velocity [m/s]. Where it is not zero, every cloth triangle feels the air's force on its velocity relative
     to the wind (:mod:`cloth_warp.forces`: normal and tangential drag); zero wind adds no force (air resistance is
@@ -109,6 +113,7 @@ class Simulation:
             self.iterations = integer("iterations", self.iterations, 1)
         if self.tolerance is not None:
             self.tolerance = positive("tolerance", self.tolerance)
+        self.scheme = string("scheme", self.scheme, ("bdf2", "euler"))
 
 
 @dataclass(kw_only=True)

@@ -41,6 +41,7 @@ def make_solver(
         options.pop("iterations", None)
         options.pop("tolerance", None)
         options.pop("multigrid", None)
+        options.pop("scheme", None)
     cls = SOLVERS.get(method)
     if cls is None:
         raise SceneError("method", f"must be one of {', '.join(METHODS)}, got {method!r}")

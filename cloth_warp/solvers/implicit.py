@@ -16,6 +16,15 @@ in every copy, at most ``iterations`` sweeps; ``convergence()`` reports the swee
 steps that stopped at the cap are counted and warned about. Backward Euler damps: a mode of frequency ``w`` loses energy
 by a factor ``1 / (1 + (w h)^2)`` a step, so fine, fast modes are damped away and a swinging cloth slows down more than
 with the explicit solver at small steps.
+
+``scheme = "bdf2"`` solves BDF2 instead, the same energy with the acceleration ``(2 x_{n+1} - 5 x_n + 4 x_{n-1} -
+x_{n-2}) / h^2`` (second order; ``2 M / h^2`` for the inertia, the target ``x_n + (3 dq_n - dq_{n-1}) / 2 + g h^2 /
+2``) and every damping's velocity ``(3 x_{n+1} - 4 x_n + x_{n-1}) / (2 h)``: its amplitude loss per step is about
+``(w h)^4 / 2`` where backward Euler's is ``(w h)^2 / 2`` (0.005% against 0.5% at ``w h = 0.1``), and it is still
+L-stable (every root of its recurrence within the unit circle at any ``w h``; a stiff mode is damped in a step). It
+reads the state's ``particle_dq_prev``; a vertex that came in against a collider has the normal part of its history
+set to its step's (without, BDF2 extrapolates the fall it had and a sheet dropped on a floor of restitution 0 bounced
+0.22 m). Friction acts on the substep's slip as in backward Euler.
 """
 
 from __future__ import annotations
@@ -41,6 +50,10 @@ from cloth_warp.solvers.implicit_setup import (
 )
 from cloth_warp.solvers.multigrid import Multigrid
 from cloth_warp.solvers.verlet import bending_rows, rows_adjacency
+
+SCHEMES = {"bdf2": 2, "euler": 1}
+"""The implicit integrator's time discretisations, by name: their order."""
+DEFAULT_SCHEME = "euler"
 
 DEFAULT_ITERATIONS = 200
 """Sweeps a substep at most (the cap)."""
@@ -79,6 +92,9 @@ class ImplicitReport:
     """``g / L`` [1/s^2] of the cloth's swing (0: no gravity)."""
     swing_length: float = 0.0
     """``L`` [m]: the cloth's largest extent, or its reach from its pins where that is shorter."""
+    scheme: str = "euler"
+    """``"euler"`` or ``"bdf2"``: the substeps are chosen by backward Euler's damping for both (BDF2 damps the swing far
+    less at that step; what a fall's folds need is more than the swing shows, ``benchmarks/README.md``)."""
 
     @property
     def h_accurate(self) -> float:
@@ -102,13 +118,16 @@ class ImplicitReport:
 
     def describe(self, substeps: int) -> str:
         h = self.frame_dt / substeps
-        loss = 1.0 - math.exp(-self.swing_omega2 * h / 2.0)
+        if self.scheme == "bdf2":
+            method, loss = "BDF2", 1.0 - math.exp(-(self.swing_omega2**2) * h**3 / 2.0)
+        else:
+            method, loss = "backward Euler", 1.0 - math.exp(-self.swing_omega2 * h / 2.0)
         return (
-            f"{substeps} substeps per frame (dt {h * 1e3:.4g} ms), implicit (backward Euler by vertex block descent, "
+            f"{substeps} substeps per frame (dt {h * 1e3:.4g} ms), implicit ({method} by vertex block descent, "
             f"swept until every remaining correction is within {self.tolerance:g} of the step's motion, at most "
             f"{self.iterations} sweeps a substep): no stability "
             f"limit; its damping takes {loss * 100:.2g}% a second off a swing of the cloth ({self.swing_length:.3g} m "
-            f"long; auto keeps it under {SWING_LOSS * 100:g}%)"
+            f"long; auto keeps backward Euler's under {SWING_LOSS * 100:g}%)"
         )
 
 
@@ -153,6 +172,17 @@ class _Positions:
     particle_dq: wp.array
 
 
+def _settings(iterations, tolerance, scheme) -> tuple[int, float, str]:
+    """The solver's settings, checked: a bad one is a SceneError naming it."""
+    if isinstance(iterations, bool) or int(iterations) < 1:
+        raise SceneError("iterations", f"must be >= 1, got {iterations!r}")
+    if isinstance(tolerance, bool) or not (float(tolerance) > 0.0 and math.isfinite(float(tolerance))):
+        raise SceneError("tolerance", f"must be a number > 0, got {tolerance!r}")
+    if scheme not in SCHEMES:
+        raise SceneError("scheme", f"must be one of {', '.join(repr(s) for s in SCHEMES)}, got {scheme!r}")
+    return int(iterations), float(tolerance), scheme
+
+
 class ImplicitSolver(Solver):
     """Backward Euler by vertex block descent, each substep swept to a tolerance: stable at any stiffness, damping
     and step, with colliders, friction and strain bounds inside the solve.
@@ -162,6 +192,8 @@ class ImplicitSolver(Solver):
         tolerance: the residual a substep sweeps to (see :mod:`cloth_warp.kernels.implicit`).
         multigrid: on a grid cloth, correct the smooth error between sweeps on coarser grids
             (:mod:`cloth_warp.kernels.multigrid`); off, the sweeps alone (the benchmarks compare the two).
+        scheme: ``"euler"`` (backward Euler) or ``"bdf2"`` (the second-order backward difference, from the state's
+            two steps of history: ``SCHEMES``).
     """
 
     name = "implicit"
@@ -176,14 +208,12 @@ class ImplicitSolver(Solver):
         iterations: int = DEFAULT_ITERATIONS,
         tolerance: float = DEFAULT_TOLERANCE,
         multigrid: bool = True,
+        scheme: str = DEFAULT_SCHEME,
     ):
         super().__init__(model, control)
-        if isinstance(iterations, bool) or int(iterations) < 1:
-            raise SceneError("iterations", f"must be >= 1, got {iterations!r}")
-        if isinstance(tolerance, bool) or not (float(tolerance) > 0.0 and math.isfinite(float(tolerance))):
-            raise SceneError("tolerance", f"must be a number > 0, got {tolerance!r}")
-        self.iterations = int(iterations)
-        self.tolerance = float(tolerance)
+        self.iterations, self.tolerance, self.scheme = _settings(iterations, tolerance, scheme)
+        self.order = SCHEMES[scheme]
+        """1: backward Euler; 2: BDF2 (``kernels/implicit_types.py``, ``Substep.order``)."""
         self.swing_length = swing_length(model)  # the model's alone: once, not at every set() that re-runs analyze
         self.layout = "rows"
         d = self.device
@@ -335,8 +365,11 @@ class ImplicitSolver(Solver):
 
     def _substep(self, state_in, state_out, alpha: float, dt: float, frame_dt: float) -> Substep:
         s = Substep()
-        s.x_n, s.dq_n, s.y, s.u = state_in.particle_q, state_in.particle_dq, self.y, self.u
-        s.x, s.dq_out = state_out.particle_q, state_out.particle_dq
+        s.x_n, s.dq_n, s.dq_p, s.y, s.u = (
+            state_in.particle_q, state_in.particle_dq, state_in.particle_dq_prev, self.y, self.u
+        )  # fmt: skip
+        s.x, s.dq_out, s.dq_p_out = state_out.particle_q, state_out.particle_dq, state_out.particle_dq_prev
+        s.order = self.order
         s.dt, s.alpha, s.frame_dt = float(dt), float(alpha), float(frame_dt)
         s.sizes = self.sizes
         return s
@@ -478,7 +511,9 @@ class ImplicitSolver(Solver):
         )
 
     def analyze(self, control, frame_dt, q):
-        return implicit_report(self.model, control, frame_dt, self.iterations, self.tolerance, self.swing_length)
+        return implicit_report(
+            self.model, control, frame_dt, self.iterations, self.tolerance, self.swing_length, scheme=self.scheme
+        )
 
 
 def swing_length(model) -> float:
@@ -491,7 +526,13 @@ def swing_length(model) -> float:
 
 
 def implicit_report(
-    model, control, frame_dt: float, iterations: int, tolerance: float, length: float | None = None
+    model,
+    control,
+    frame_dt: float,
+    iterations: int,
+    tolerance: float,
+    length: float | None = None,
+    scheme: str = DEFAULT_SCHEME,
 ) -> ImplicitReport:
     """What the implicit integrator's substep count rests on for ``model`` (its initial shape) and ``control`` (its
     gravity): the swing of the cloth, ``g / L``, with ``L`` its :func:`swing_length` (given as ``length`` where it is
@@ -502,7 +543,12 @@ def implicit_report(
     g = float(np.linalg.norm(control.gravity_host, axis=1).max()) if len(control.gravity_host) else 0.0
     omega2 = g / length if length > 0.0 else 0.0
     return ImplicitReport(
-        frame_dt=frame_dt, iterations=iterations, tolerance=tolerance, swing_omega2=omega2, swing_length=length
+        frame_dt=frame_dt,
+        iterations=iterations,
+        tolerance=tolerance,
+        swing_omega2=omega2,
+        swing_length=length,
+        scheme=scheme,
     )
 
 

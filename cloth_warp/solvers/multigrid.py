@@ -317,6 +317,7 @@ class Multigrid:
         m, c = solver._sweeps(), solver._control_in(control)
         s = Substep()
         s.x_n, s.dq_n, s.y, s.x, s.u = state_in.particle_q, state_in.particle_dq, solver.y, x, solver.u
+        s.dq_p, s.order = state_in.particle_dq_prev, solver.order
         s.dt, s.alpha, s.frame_dt = float(dt), float(alpha), float(control.frame_dt)
         s.sizes = solver.sizes
         for stage, level, start, count in self.schedule:

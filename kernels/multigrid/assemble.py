@@ -8,7 +8,15 @@ or cloths; ``coarsen_node`` over a level's nodes.
 
 import warp as wp
 from cloth_warp.kernels.energy import edge_penalty, limit_block, spring_block
-from cloth_warp.kernels.implicit_types import ControlIn, Solve, Substep, Sweeps
+from cloth_warp.kernels.implicit_types import (
+    ControlIn,
+    Solve,
+    Substep,
+    Sweeps,
+    damping_rate,
+    inertia_weight,
+    reference_length,
+)
 from cloth_warp.kernels.membrane import membrane_coupling
 from cloth_warp.kernels.params import Params
 from cloth_warp.kernels.vertex_energy import vertex_system
@@ -38,17 +46,16 @@ def couplings(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int, loc
     (``h.a``), or, with ``row < 0``, summed and returned (the translation's, ``translation_vertex``)."""
     base = world * c.params.particles_per_world
     i = base + local
-    inv_h = 1.0 / s.dt
+    rate = damping_rate(s)
     xi = s.x[i]
-    xni = s.x_n[i]
     mb = world * c.params.materials_per_world
     total = wp.mat33(0.0)
     for k in range(m.adjacency.offsets[local], m.adjacency.offsets[local + 1]):
         j = base + m.adjacency.neighbor[k]
         if c.params.inv_mass[j] != 0.0:
             mat = mb + m.adjacency.material[k]
-            _gs, hs = spring_block(xi, s.x[j], m.adjacency.rest[k], wp.length(xni - s.x_n[j]),
-                                   c.params.material_ke[mat], c.params.material_kd[mat] * inv_h)  # fmt: skip
+            _gs, hs = spring_block(xi, s.x[j], m.adjacency.rest[k], reference_length(s, i, j),
+                                   c.params.material_ke[mat], c.params.material_kd[mat] * rate)  # fmt: skip
             if row >= 0:
                 slot = h.spring_slot[k]
                 h.a[row, slot] = h.a[row, slot] - hs
@@ -57,7 +64,7 @@ def couplings(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int, loc
     if m.bending.membrane.offsets.shape[0] > 1:
         mem = m.bending.membrane
         for k in range(mem.offsets[local], mem.offsets[local + 1]):
-            hb, hc, vb, vc = membrane_coupling(mem, c.params, s.x, s.x_n, world, k, inv_h)
+            hb, hc, vb, vc = membrane_coupling(mem, c.params, s.x, s.x_n, s.dq_n, s.order, world, k, rate)
             if c.params.inv_mass[base + vb] != 0.0:
                 if row >= 0:
                     slot = h.membrane_slot[2 * k]
@@ -72,7 +79,7 @@ def couplings(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int, loc
                     total += hc
     if m.bending.offsets.shape[0] > 1:
         cb = world * c.params.cloths_per_world + m.bending.cloth[local]
-        kb = c.params.bend_ke[cb] + c.params.bend_kd[cb] * inv_h
+        kb = c.params.bend_ke[cb] + c.params.bend_kd[cb] * rate
         for k in range(m.bending.offsets[local], m.bending.offsets[local + 1]):
             if c.params.inv_mass[base + m.bending.neighbor[k]] != 0.0:
                 block = wp.identity(n=3, dtype=float) * (kb * m.bending.weight[k])
@@ -108,7 +115,7 @@ def fine_gradient(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int,
     if w == 0.0:
         h.r[row] = wp.vec3(0.0)
         return 0, wp.vec3(0.0), wp.mat33(0.0), 0.0
-    m_h2 = 1.0 / (w * s.dt * s.dt)
+    m_h2 = inertia_weight(s) / (w * s.dt * s.dt)
     g, hess, _g_q, _h_q, _t, _l = vertex_system(m, c, s, world, local, m_h2)
     h.r[row] = -g
     return 1, g, hess, m_h2

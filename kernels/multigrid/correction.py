@@ -20,7 +20,17 @@ from cloth_warp.kernels.energy import (
     slide_on_contacts,
     spring_change,
 )
-from cloth_warp.kernels.implicit_types import ControlIn, Substep, Sweeps, contact_clock, moved_to
+from cloth_warp.kernels.implicit_types import (
+    ControlIn,
+    Substep,
+    Sweeps,
+    contact_clock,
+    damping_offset,
+    damping_rate,
+    inertia_weight,
+    moved_to,
+    reference_length,
+)
 from cloth_warp.kernels.membrane import deformation, energy_change, triangle_state
 from cloth_warp.kernels.self_collide import pair_members, planar_bounded
 
@@ -143,8 +153,9 @@ def own_change(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int, lo
     xi = s.x[i]
     dxi = s.u[i]
     inv_h = 1.0 / dt
+    rate = damping_rate(s)
     if w != 0.0:
-        m_h2 = inv_h * inv_h / w
+        m_h2 = inertia_weight(s) * inv_h * inv_h / w
         if k0 == 0:
             add_change(h, world, STEPS, -wp.dot(h.r[row], e))  # h.r holds -grad
         g_b = wp.vec3(0.0)
@@ -152,11 +163,12 @@ def own_change(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int, lo
         if m.bending.offsets.shape[0] > 1:
             cb = world * c.params.cloths_per_world + m.bending.cloth[local]
             kb = c.params.bend_ke[cb]
-            kb_h = c.params.bend_kd[cb] * inv_h
+            kb_h = c.params.bend_kd[cb] * rate
+            di = dxi - damping_offset(s, i)
             for k in range(m.bending.offsets[local], m.bending.offsets[local + 1]):
                 j = base + m.bending.neighbor[k]
                 qij = m.bending.weight[k]
-                g_b += qij * (kb * (s.x[j] - xi) + kb_h * (s.u[j] - dxi))
+                g_b += qij * (kb * (s.x[j] - xi) + kb_h * ((s.u[j] - damping_offset(s, j)) - di))
                 he += (h.e[node_index(h, 0, world, m.bending.neighbor[k])] - e) * (qij * (kb + kb_h))
         g_i = m_h2 * (dxi - s.y[i]) + g_b
         quad = m_h2 * wp.dot(e, e) + wp.dot(e, he)
@@ -166,7 +178,8 @@ def own_change(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int, lo
             change = t * wp.dot(g_i, e) + 0.5 * t * t * quad
             if m.air.enabled != 0:
                 ce = m.air.c[i] * e
-                change += t * wp.dot(m.air.c[i] * dxi * inv_h - m.air.b[i], e) + 0.5 * t * t * inv_h * wp.dot(e, ce)
+                va = (dxi - damping_offset(s, i)) * rate
+                change += t * wp.dot(m.air.c[i] * va - m.air.b[i], e) + 0.5 * t * t * rate * wp.dot(e, ce)
             if collider_count(c.colliders, world) > 0:
                 change += collider_change(c.colliders, clock, i, xi, dxi, e * t, c.params.radius[i], 1.0 / w,
                                           world, h.load[i])  # fmt: skip
@@ -183,7 +196,6 @@ def own_change(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int, lo
 @wp.func(inline=True)
 def owned_springs_change(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world: int, local: int, k0: int, k1: int):
     """The change of vertex ``local``'s springs to a later vertex, both ends moving by their shares of ``e``."""
-    x_n = s.x_n
     base = world * c.params.particles_per_world
     i = base + local
     e = h.e[node_index(h, 0, world, local)]
@@ -197,8 +209,8 @@ def owned_springs_change(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, worl
             if wp.length_sq(rel) > 0.0:
                 for q in range(k0, k1):
                     change = spring_change(s.x[i] - s.x[j], rel * step_fraction(q), m.adjacency.rest[k],
-                                           wp.length(x_n[i] - x_n[j]), c.params.material_ke[mat],
-                                           c.params.material_kd[mat] * (1.0 / s.dt))  # fmt: skip
+                                           reference_length(s, i, j), c.params.material_ke[mat],
+                                           c.params.material_kd[mat] * damping_rate(s))  # fmt: skip
                     add_change(h, world, q, change)
     return 0
 
@@ -208,7 +220,7 @@ def owned_triangles_change(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, wo
     """The change of the membrane triangles whose corner 0 is vertex ``local``, every corner moving by its share (the
     triangle's state at ``x`` taken once for all the fractions)."""
     mem = m.bending.membrane
-    inv_h = 1.0 / s.dt
+    rate = damping_rate(s)
     base = world * c.params.particles_per_world
     mb = world * c.params.materials_per_world
     for k in range(mem.offsets[local], mem.offsets[local + 1]):
@@ -218,7 +230,7 @@ def owned_triangles_change(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, wo
             e0 = h.e[node_index(h, 0, world, tv[0])]
             e1 = h.e[node_index(h, 0, world, tv[1])]
             e2 = h.e[node_index(h, 0, world, tv[2])]
-            f1, f2, sigma, ks, kg = triangle_state(mem, c.params, s.x, s.x_n, base, mb, t, inv_h)
+            f1, f2, sigma, ks, kg = triangle_state(mem, c.params, s.x, s.x_n, s.dq_n, s.order, base, mb, t, rate)
             dinv = mem.dinv[t]
             area = mem.area[t]
             for q in range(k0, k1):
@@ -246,7 +258,7 @@ def owned_edges_change(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world:
             if wa > 0.0:
                 rel = e - h.e[node_index(h, 0, world, jl)]
                 inv_h = 1.0 / s.dt
-                m_h2e = inv_h * inv_h / wa
+                m_h2e = inertia_weight(s) * inv_h * inv_h / wa
                 for q in range(k0, k1):
                     change = limit_change(s.x[i] - s.x[j], rel * step_fraction(q), m.limits.edge_rest[ed],
                                           m.limits.edge_limit[ed], m.limits.edge_lambda[eb + ed],

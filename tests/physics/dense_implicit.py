@@ -13,28 +13,41 @@ import numpy as np
 
 
 def backward_euler_step(
-    x_n, dq_n, inv_mass, gravity, pairs, rest, ke, kd, h, *, tol=1e-12, max_iter=50, damping="length", decay=1.0
-):
+    x_n, dq_n, inv_mass, gravity, pairs, rest, ke, kd, h, *, tol=1e-12, max_iter=50, damping="length", decay=1.0,
+    dq_p=None,
+):  # fmt: skip
     """Positions after one backward Euler step of length ``h`` (float64 arrays; returns (n, 3)); ``decay`` scales
-    ``dq_n`` (air drag's ``exp(-drag h)``)."""
+    ``dq_n`` (air drag's ``exp(-drag h)``).
+
+    With ``dq_p`` (the displacement over the step before ``dq_n``'s), one BDF2 step instead: the acceleration is the
+    second-order backward difference ``(2 x_{n+1} - 5 x_n + 4 x_{n-1} - x_{n-2}) / h^2`` and a spring's rate of
+    change of length ``(3 l_{n+1} - 4 l_n + l_{n-1}) / (2 h)`` (damping "length" only)."""
     x_n = np.asarray(x_n, np.float64)
     free = np.asarray(inv_mass) > 0
     m = np.where(free, 1.0 / np.where(free, inv_mass, 1.0), 0.0)
-    y = x_n + dq_n * decay + np.asarray(gravity, np.float64) * h * h
+    g = np.asarray(gravity, np.float64)
     length_n = np.linalg.norm(x_n[pairs[:, 0]] - x_n[pairs[:, 1]], axis=1)
+    if dq_p is None:
+        weight, rate, y, length_ref = 1.0, 1.0 / h, x_n + dq_n * decay + g * h * h, length_n
+    else:
+        # 2 (x - x_n) - 3 dq_n + dq_p = h^2 a: x = x_n + (3 dq_n - dq_p) / 2 + h^2 a / 2.
+        weight, rate = 2.0, 1.5 / h
+        y = x_n + (1.5 * dq_n - 0.5 * dq_p) * decay + g * h * h / 2.0
+        x_p = x_n - dq_n
+        length_ref = (4.0 * length_n - np.linalg.norm(x_p[pairs[:, 0]] - x_p[pairs[:, 1]], axis=1)) / 3.0
     y[~free] = x_n[~free]
 
     def residual(x):
-        r = (m[:, None] / h**2) * (x - y)
+        r = (weight * m[:, None] / h**2) * (x - y)
         d = x[pairs[:, 0]] - x[pairs[:, 1]]
         length = np.linalg.norm(d, axis=1)
         u = d / length[:, None]
         if damping == "length":
-            rel = length - length_n
+            rel = length - length_ref
         else:
             dx = x - x_n
             rel = np.sum((dx[pairs[:, 0]] - dx[pairs[:, 1]]) * u, axis=1)
-        f = (ke * (length - rest) + kd / h * rel)[:, None] * u
+        f = (ke * (length - rest) + kd * rate * rel)[:, None] * u
         np.add.at(r, pairs[:, 0], f)
         np.add.at(r, pairs[:, 1], -f)
         r[~free] = 0.0
@@ -59,9 +72,10 @@ def backward_euler_step(
     return x
 
 
-def model_step(model, dq_n, h=1.0 / 60.0):
+def model_step(model, dq_n, h=1.0 / 60.0, dq_p=None):
     """:func:`backward_euler_step` of world 0 of a cloth_warp ``Model`` of springs from its initial positions with the
-    displacement ``dq_n``: its masses, pins, gravity, springs, rest lengths and spring constants as built."""
+    displacement ``dq_n`` (and ``dq_p`` before it: a BDF2 step): its masses, pins, gravity, springs, rest lengths and
+    spring constants as built."""
     control = model.control()
     return backward_euler_step(
         model.initial_q,
@@ -73,4 +87,5 @@ def model_step(model, dq_n, h=1.0 / 60.0):
         control.material_ke_host[model.materials_local],
         control.material_kd_host[model.materials_local],
         h,
+        dq_p=dq_p,
     )

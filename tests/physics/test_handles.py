@@ -16,8 +16,13 @@ from cloth_warp.scene import Batch
 FALL_TOL = 1e-3
 """Relative: the centre of mass's acceleration after the release against g."""
 IMPLICIT_FALL_TOL = 1e-3
-"""The same for the implicit integrator at tolerance 0.01 (measured 9.799 m/s^2); its solve stops at its tolerance,
-where the springs' forces sum to zero only as far as it converged."""
+"""The same for the implicit integrator at the tolerances of ``IMPLICIT_TOLERANCE`` (measured 9.7998 m/s^2 backward
+Euler, 9.8003 BDF2); its solve stops at its tolerance, where the springs' forces sum to zero only as far as it
+converged."""
+IMPLICIT_TOLERANCE = {"euler": 0.01, "bdf2": 0.003}
+"""BDF2 to a tighter tolerance: its gravity adds ``g h^2 / 2`` a step, half backward Euler's, and the tolerance is
+relative to the step's motion, so the same tolerance leaves about twice the shortfall of the fall (at 0.01: 9.7899
+m/s^2, 0.103%)."""
 
 PATH = [[0.0, [0.0, 0.0, 0.0]], [0.5, [0.3, 0.2, 0.0]], [1.0, [0.6, 0.0, 0.3], [0.0, 45.0, 0.0]]]
 
@@ -75,12 +80,13 @@ def test_carried_by_two_corners_along_a_path_then_let_go(device):
         assert abs(acceleration + 9.8) < FALL_TOL * 9.8, (method, acceleration)
 
 
-def test_implicit_handles_follow_the_path(device):
+@pytest.mark.parametrize("scheme", ["euler", "bdf2"])
+def test_implicit_handles_follow_the_path(device, scheme):
     """The implicit integrator holds a handle's vertices at the target of each substep's end: on the path, bit for
-    bit, at every frame, moving at its velocity; released, the cloth's centre of mass falls at g (backward Euler's
-    momentum is exact where the solve converges: at tolerance 0.01, ``IMPLICIT_FALL_TOL``; at the default 0.03 the
-    sweeps stop with about 2% of each substep's ``g h^2`` still to go, README "The implicit integrator")."""
-    simulation = Simulation(fps=60.0, integrator="implicit", tolerance=0.01)
+    bit, at every frame, moving at its velocity; released, the cloth's centre of mass falls at g (either scheme's
+    momentum is exact where the solve converges: at ``IMPLICIT_TOLERANCE``, ``IMPLICIT_FALL_TOL``; at the default 0.03
+    the sweeps stop with about 2% of each substep's ``g h^2`` still to go, README "The implicit integrator")."""
+    simulation = Simulation(fps=60.0, integrator="implicit", tolerance=IMPLICIT_TOLERANCE[scheme], scheme=scheme)
     scene = Scene(simulation=simulation, cloths=[_carried(8, release=0.5)])
     sim = Simulator.from_scene(scene, device=device)
     held = sim.model.handles[0]

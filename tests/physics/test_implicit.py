@@ -14,17 +14,21 @@ from cloth_warp import Cloth, Plane, Scene, SceneError, Simulation, Simulator, S
 from cloth_warp.builder import grid_springs
 
 
-def _one_step(model, tolerance, dq, **kwargs):
+def _one_step(model, tolerance, dq, dq_p=None, **kwargs):
     sim = Simulator(model, fps=60.0, substeps=1, integrator="implicit", tolerance=tolerance, **kwargs)
     sim.states[0].particle_dq.assign(dq.astype(np.float32))
+    if dq_p is not None:
+        sim.states[0].particle_dq_prev.assign(dq_p.astype(np.float32))
     sim.step()
     return sim
 
 
-def test_reaches_the_dense_backward_euler_step_to_its_tolerance(device):
-    """One step of a small cloth from a moving start against a dense Newton solve of the same backward Euler
-    equation (finite-difference Jacobian, float64): the error falls with the tolerance, to float32's resolution
-    (1e-6 m of a 13 mm motion) at 3e-5 of the motion; the report says the tolerance was met."""
+@pytest.mark.parametrize("scheme", ["euler", "bdf2"])
+def test_reaches_the_dense_implicit_step_to_its_tolerance(device, scheme):
+    """One step of a small cloth from a moving start against a dense Newton solve of the same backward Euler or BDF2
+    equation (finite-difference Jacobian, float64; BDF2's from a history that accelerates, ``dq_p`` half of
+    ``dq_n`` and turned): the error falls with the tolerance, to float32's resolution (1e-6 m of a 13 mm motion) at
+    3e-5 of the motion; the report says the tolerance was met."""
     cloth = grid_cloth(
         4,
         pin="top-corners",
@@ -36,10 +40,15 @@ def test_reaches_the_dense_backward_euler_step_to_its_tolerance(device):
     dq = np.zeros_like(model.initial_q)
     dq[:, 1] = -0.01
     dq[model.pinned] = 0.0
-    ref = model_step(model, dq)
+    dq_p = None
+    if scheme == "bdf2":
+        dq_p = 0.5 * dq
+        dq_p[:, 0] = 0.002 * model.initial_q[:, 2]
+        dq_p[model.pinned] = 0.0
+    ref = model_step(model, dq, dq_p=dq_p)
     errors = []
     for tolerance in (1e-1, 1e-3, 3e-5):
-        sim = _one_step(model, tolerance, dq, iterations=2000)
+        sim = _one_step(model, tolerance, dq, dq_p, iterations=2000, scheme=scheme)
         errors.append(np.abs(sim.positions() - ref).max())
         c = sim.convergence()
         assert c.steps == 1 and c.capped == 0 and c.last_residual <= tolerance
@@ -310,24 +319,39 @@ def test_a_mesh_cloth_falls_freely():
     assert abs(fell["implicit"] - fell["verlet"]) < 0.01 + 0.02 * fell["verlet"], fell
 
 
-def test_short_substeps_keep_their_motion():
+def _free_fall(scheme: str, steps: int, h: float, g: float = 9.8) -> float:
+    """How far a scheme's ``steps`` steps of length ``h`` fall from rest (at rest before, too): backward Euler's
+    ``x_{n+1} - 2 x_n + x_{n-1} = g h^2``, BDF2's ``2 x_{n+1} - 5 x_n + 4 x_{n-1} - x_{n-2} = g h^2`` (float64)."""
+    x = [0.0, 0.0, 0.0]
+    for _ in range(steps):
+        if scheme == "euler":
+            x.append(2.0 * x[-1] - x[-2] + g * h * h)
+        else:
+            x.append((5.0 * x[-1] - 4.0 * x[-2] + x[-3] + g * h * h) / 2.0)
+    return x[-1]
+
+
+@pytest.mark.parametrize("scheme", ["euler", "bdf2"])
+def test_short_substeps_keep_their_motion(scheme):
     """A substep's motion below float32's resolution of the cloth's coordinates is kept in its velocity: cotton at 2 m
     in free fall at 1000 substeps a frame (gravity's ``g h^2`` is 2.7 nm a substep, a ninetieth of the resolution at
-    2 m) falls in 0.1 s what backward Euler's N steps give, ``g t^2 / 2 (1 + 1/N)``, within 0.2%, as at 4 substeps
-    (measured: 4e-6 and 3.7e-4 short; at 1000 substeps the positions trail the displacements by about a step's
-    gravity, ``1 - 1/N`` for ``1 + 1/N``, since a sweep's sub-ulp step is kept in the displacement, not in the
-    position); with the target and the motion taken as differences of positions it stood still (0.0 m)."""
+    2 m) falls in 0.1 s what the scheme's N steps give (backward Euler's ``g t^2 / 2 (1 + 1/N)``; BDF2's, from rest,
+    about half a step late), within 0.2%, as at 4 substeps (backward Euler measured 4e-6 and 3.7e-4 short; at 1000
+    substeps the positions trail the displacements by about a step's gravity, since a sweep's sub-ulp step is kept in
+    the displacement, not in the position); with the target and the motion taken as differences of positions it
+    stood still (0.0 m)."""
     fell = {}
     for substeps in (4, 1000):
         cloth = Cloth(name="sheet", resolution=(6, 6), size=(1.0, 1.0), center=(0.0, 2.0, 0.0), orientation="xz",
                       material="cotton")  # fmt: skip
-        scene = Scene(simulation=Simulation(integrator="implicit", substeps=substeps), cloths=[cloth])
+        scene = Scene(simulation=Simulation(integrator="implicit", substeps=substeps, scheme=scheme), cloths=[cloth])
         sim = Simulator.from_scene(scene, device="cpu")
         y0 = sim.positions()[:, 1].mean()
         sim.step(6)
         fell[substeps] = float(y0 - sim.positions()[:, 1].mean())
+    assert _free_fall("euler", 24, 0.1 / 24) == pytest.approx(0.5 * 9.8 * 0.1**2 * (1.0 + 1.0 / 24))
     for substeps, distance in fell.items():
-        assert distance == pytest.approx(0.5 * 9.8 * 0.1**2 * (1.0 + 1.0 / (6 * substeps)), rel=2e-3), fell
+        assert distance == pytest.approx(_free_fall(scheme, 6 * substeps, 0.1 / (6 * substeps)), rel=2e-3), fell
 
 
 def _settled(integrator, device, worlds=1, colliders=False, **kwargs):
@@ -412,8 +436,16 @@ def test_integrator_choice_is_checked():
         from cloth_warp.scene import scene_from_dict
 
         scene_from_dict({"simulation": {"tolerance": -1}, "cloth": [{"name": "c"}]})
+    with pytest.raises(SceneError, match="scheme"):
+        Simulator(model, integrator="implicit", scheme="bdf3")
+    with pytest.raises(SceneError, match="simulation.scheme"):
+        from cloth_warp.scene import scene_from_dict
+
+        scene_from_dict({"simulation": {"scheme": "rk4"}, "cloth": [{"name": "c"}]})
     summary = Simulator(model, integrator="implicit", substeps=1).stability_summary()
-    assert "no stability limit" in summary and "auto keeps it under 5%" in summary and "of the step's motion" in summary
+    assert "no stability limit" in summary and "auto keeps backward Euler's under 5%" in summary
+    assert "of the step's motion" in summary and "(backward Euler by" in summary
+    assert "(BDF2 by" in Simulator(model, integrator="implicit", substeps=1, scheme="bdf2").stability_summary()
 
 
 def test_convergence_is_reported_and_the_cap_warned_about():

@@ -143,13 +143,13 @@ def test_the_stability_limit_sees_the_membrane():
     assert stiff / soft == pytest.approx(0.5, rel=0.1)
 
 
-def _membrane_gradient(x, x0, x_n, faces, s, g, beta_h):
-    """The gradient of the membrane's energy plus its damping potential ``beta / h`` times the same form in the
-    strain's change from ``x_n`` (float64 numpy, analytic: ``dW/df1 = A (sigma11 u1 + sigma12 f2)``,
+def _membrane_gradient(x, x0, eps_ref, faces, s, g, beta_h):
+    """The gradient of the membrane's energy plus its damping potential ``beta_h`` times the same form in the
+    strain's change from ``eps_ref`` (float64 numpy, analytic: ``dW/df1 = A (sigma11 u1 + sigma12 f2)``,
     ``dW/df2 = A (sigma22 u2 + sigma12 f1)``, corner ``a``'s ``b_a1 dW/df1 + b_a2 dW/df2``)."""
     f = faces
     big_f, eps, area, dm_inv = _strain(x, x0, faces)
-    e = eps + beta_h * (eps - _strain(x_n, x0, faces)[1])
+    e = eps + beta_h * (eps - eps_ref)
     s11, s22, s12 = s * e[:, 0] + g * e[:, 1], g * e[:, 0] + s * e[:, 1], g * e[:, 2]
     f1, f2 = big_f[:, :, 0], big_f[:, :, 1]
     u1 = f1 / np.linalg.norm(f1, axis=1)[:, None]
@@ -163,18 +163,27 @@ def _membrane_gradient(x, x0, x_n, faces, s, g, beta_h):
     return grad
 
 
-def _dense_step(model, x0, faces, dq, h, material):
+def _dense_step(model, x0, faces, dq, h, material, dq_p=None):
     """One backward Euler step by Newton's method on the dense system ``M (x - y) / h^2 + grad = 0`` (finite-
-    difference Jacobian of the analytic gradient), pinned vertices held."""
+    difference Jacobian of the analytic gradient), pinned vertices held; with ``dq_p``, one BDF2 step:
+    ``2 M (x - y) / h^2 + grad = 0``, ``y = x_n + (3 dq - dq_p) / 2 + g h^2 / 2``, the damping on the strain rate
+    ``(3 eps - 4 eps_n + eps_{n-1}) / (2 h)``."""
     free = model.default_inv_mass > 0
     mass = np.where(free, 1.0 / np.where(free, model.default_inv_mass, 1.0), 0.0).astype(np.float64)
     x_n = model.initial_q.astype(np.float64)
-    y = x_n + dq + np.array([0.0, -9.81, 0.0]) * h * h
+    gravity = np.array([0.0, -9.81, 0.0])
+    s, g = material.stretch_stiffness, material.shear_stiffness
+    eps_n = _strain(x_n, x0, faces)[1]
+    if dq_p is None:
+        weight, y, eps_ref, beta_h = 1.0, x_n + dq + gravity * h * h, eps_n, material.damping / h
+    else:
+        weight, y = 2.0, x_n + 1.5 * dq - 0.5 * dq_p + gravity * h * h / 2.0
+        eps_ref = (4.0 * eps_n - _strain(x_n - dq, x0, faces)[1]) / 3.0
+        beta_h = 1.5 * material.damping / h
     y[~free] = x_n[~free]
-    s, g, beta_h = material.stretch_stiffness, material.shear_stiffness, material.damping / h
 
     def residual(x):
-        r = mass[:, None] / h**2 * (x - y) + _membrane_gradient(x, x0, x_n, faces, s, g, beta_h)
+        r = weight * mass[:, None] / h**2 * (x - y) + _membrane_gradient(x, x0, eps_ref, faces, s, g, beta_h)
         r[~free] = 0.0
         return r.ravel()
 
@@ -196,10 +205,12 @@ def _dense_step(model, x0, faces, dq, h, material):
     return x
 
 
-def test_implicit_step_is_the_dense_backward_euler_step():
+@pytest.mark.parametrize("scheme", ["euler", "bdf2"])
+def test_implicit_step_is_the_dense_implicit_step(scheme):
     """One implicit step of a cotton-like panel (S / G = 250, damped) falling from a moving start, two corners
-    pinned, against the dense Newton solve above: within 2e-5 m of a motion of over 1 cm at tolerance 1e-4 (measured
-    1.5e-5; 4.3e-6 at 1e-5, float32's floor), through the grid over the mesh."""
+    pinned, against the dense Newton solve above (backward Euler, or BDF2 from a history that accelerates and turns):
+    within 2e-5 m of a motion of over 1 cm at tolerance 1e-4 (measured 1.5e-5 backward Euler; 4.3e-6 at 1e-5,
+    float32's floor), through the grid over the mesh."""
     cotton = Material(density=0.125, stretch_stiffness=7380.0, shear_stiffness=29.2, bending_stiffness=1e-12,
                       damping=0.002)  # fmt: skip
     x0, faces = _flat_mesh(n=6, size=0.3)
@@ -208,12 +219,20 @@ def test_implicit_step_is_the_dense_backward_euler_step():
     dq[:, 1] = -0.01
     dq[:, 0] = 0.004 * model.initial_q[:, 2]
     dq[model.pinned] = 0.0
+    dq_p = None
+    if scheme == "bdf2":
+        dq_p = 0.5 * dq
+        dq_p[:, 2] = 0.003 * model.initial_q[:, 0]
+        dq_p[model.pinned] = 0.0
     h = 1.0 / 60.0
-    ref = _dense_step(model, x0, faces, dq.astype(np.float64), h, cotton)
+    ref = _dense_step(model, x0, faces, dq.astype(np.float64), h, cotton, dq_p)
     assert np.abs(ref - model.initial_q).max() > 0.01
-    sim = Simulator(model, fps=60.0, substeps=1, integrator="implicit", tolerance=1e-4, iterations=5000)
+    sim = Simulator(model, fps=60.0, substeps=1, integrator="implicit", tolerance=1e-4, iterations=5000,
+                    scheme=scheme)  # fmt: skip
     assert sim.solver.multigrid.mesh
     sim.states[0].particle_dq.assign(dq.astype(np.float32))
+    if dq_p is not None:
+        sim.states[0].particle_dq_prev.assign(dq_p.astype(np.float32))
     sim.step()
     c = sim.convergence()
     assert c.capped == 0 and c.last_residual <= 1e-4

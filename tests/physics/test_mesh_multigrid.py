@@ -49,7 +49,8 @@ def test_a_flat_mesh_cloth_reaches_the_dense_step_through_its_grid(monkeypatch):
     for mode in ("grid", "translation"):
         monkeypatch.setattr(multigrid, "mesh_layout", layout if mode == "grid" else lambda *_args: None)
         for tolerance in (1e-1, 1e-2, 1e-3, 3e-5):
-            sim = Simulator(model, fps=60.0, substeps=1, integrator="implicit", tolerance=tolerance, iterations=5000)
+            sim = Simulator(model, fps=60.0, substeps=1, integrator="implicit", tolerance=tolerance, iterations=5000,
+                            scheme="euler")  # fmt: skip
             assert sim.solver.multigrid.mesh == (mode == "grid")
             sim.states[0].particle_dq.assign(dq.astype(np.float32))
             sim.step()
