@@ -211,25 +211,32 @@ def vbd_vertex(m: Sweeps, c: ControlIn, s: Substep, world: int, local: int):
         x[i] = xi + step
         s.u[i] = s.u[i] + step
         # The residual: the full Newton step as far as the contacts and the bounds let the vertex go (a vertex held at
-        # its bound has converged when its step points past it).
-        full = feasible_step(c.colliders, m.sc, c.params, world, i, s.alpha, touching, xi, newton)
+        # a collider or at a self-contact pair's plane has converged when its step points past it; one held by the
+        # ball of the detection's reach has not: the next round's detection moves the ball).
+        full = feasible_step(c.colliders, m.sc, c.params, world, i, s.alpha, touching, xi, newton, 0)
         wp.atomic_max(m.solve.residual, world, wp.length(full) / m.solve.spacing[local])
+    elif m.sc.enabled != 0:
+        # Not moved: held, or no descent along the step. What the ball alone held back is still to go.
+        free = feasible_step(c.colliders, m.sc, c.params, world, i, s.alpha, touching, xi, newton, 0)
+        held = feasible_step(c.colliders, m.sc, c.params, world, i, s.alpha, touching, xi, newton)
+        wp.atomic_max(m.solve.residual, world, wp.length(free - held) / m.solve.spacing[local])
     wp.atomic_max(m.solve.motion, world, wp.length(s.u[i]) / m.solve.spacing[local])
     return 0
 
 
 @wp.func(inline=True)
 def feasible_step(colliders: Colliders, sc: SelfContacts, params: Params, world: int, i: int, alpha: float,
-                  touching: int, xi: wp.vec3, step: wp.vec3):  # fmt: skip
+                  touching: int, xi: wp.vec3, step: wp.vec3, ball: int = 1):  # fmt: skip
     """``step`` of vertex ``i`` from ``xi`` as it may be taken: into a contact band from outside only half way in (the
-    free vertex's model overshoots), and within its self-contact bounds."""
+    free vertex's model overshoots), and within its self-contact bounds (``ball = 0``: but for the ball of the
+    detection's reach, :func:`planar_bounded`)."""
     if collider_count(colliders, world) > 0 and touching == 0:
         r = params.radius[i]
         p = xi + step
         step = moved_to(xi, step, p, project_out_particle(colliders, i, p, r + 0.5 * contact_band(r), world, alpha))
     if sc.enabled != 0:
         p = xi + step
-        step = moved_to(xi, step, p, planar_bounded(sc.topo, sc.lists, sc.pairs, params, sc.gamma, i, p))
+        step = moved_to(xi, step, p, planar_bounded(sc.topo, sc.lists, sc.pairs, params, sc.gamma, i, p, ball))
     return step
 
 

@@ -434,12 +434,12 @@ PLANE_FRACTION = wp.constant(0.8)
 
 @wp.func
 def planar_bounded(topo: Topology, contacts: ContactLists, pairs: VertexPairs, params: Params, gamma: float, i: int,
-                   x: wp.vec3):  # fmt: skip
+                   x: wp.vec3, ball: int = 1):  # fmt: skip
     """``x`` (vertex ``i``'s proposed position) scaled back towards where the last detection saw it, relative to its
     copy's common motion since, so that it covers at most ``PLANE_FRACTION`` of its distance to the division plane
     of each of its listed pairs (OGC's planar truncation, Chen et al. 2025: no member crosses, so no listed pair can;
     motion along the planes and away from them is free), and stays within ``gamma * far`` of it (the pairs it did not
-    list: ``ball_bounded``)."""
+    list: ``ball_bounded``; not with ``ball = 0``)."""
     world = i // params.particles_per_world
     m = contacts.ref[world] + contacts.ref_det[world]
     x0 = contacts.q_det[i]
@@ -458,6 +458,8 @@ def planar_bounded(topo: Topology, contacts: ContactLists, pairs: VertexPairs, p
             approach = -side * wp.dot(n, step)
             if approach > 0.0 and dist > 0.0:
                 t = wp.min(t, PLANE_FRACTION * dist / approach)
+    if ball == 0:
+        return x0 + m + step * t
     return ball_bounded(contacts, params, gamma, i, x0 + m + step * t)
 
 

@@ -321,8 +321,11 @@ class ImplicitSolver(Solver):
     def _detect(self, control, q, motion, first: bool):
         """Detection at positions ``q`` (the substep's start, or the iterate between rounds), its range widened by
         ``motion`` (the last substep's or round's moves), then each vertex's pairs, the copies' common motion (the
-        first detection: of the inertial prediction ``y``; later ones: none, the rounds' moves are the vertices'
-        own) and the pairs' division planes."""
+        first detection: of the first guesses ``u``, already out of the colliders; later ones: none, the rounds'
+        moves are the vertices' own) and the pairs' division planes. Not of the inertial targets ``y``: a cloth falling
+        onto a sphere proposes to fall on through it, the common motion was the fall, and the vertices the sphere
+        stopped sat that far from their bounds' centres (in a ball of the detection's reach): cotton at 16^2 dropped
+        at one substep a frame stretched 9.6% at the impact, 0.19% without self-collision."""
         det, sc, d = self.detection, self.self_contacts, self.device
         lists = sc.lists
         det.detect(_Positions(q, motion), control, 0.0, RANGE_MOTION, RANGE_CAP)
@@ -332,7 +335,7 @@ class ImplicitSolver(Solver):
                   outputs=[sc.pairs], device=d)  # fmt: skip
         wp.launch(self_collide.sort_vertex_pairs, dim=det.particle_count, inputs=[sc.pairs], device=d)
         if first:
-            wp.launch(self_collide.bound_proposed, dim=det.particle_count, inputs=[control.params, self.y, lists],
+            wp.launch(self_collide.bound_proposed, dim=det.particle_count, inputs=[control.params, self.u, lists],
                       device=d)  # fmt: skip
             wp.launch(self_collide.common_displacement, dim=self.model.world_count, inputs=[lists], device=d)
         else:

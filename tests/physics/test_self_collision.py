@@ -270,13 +270,15 @@ def test_a_cloth_swinging_from_its_pins_swings_as_without_it(device):
     np.testing.assert_allclose(with_it, without, atol=1e-4)
 
 
-def _cotton_dropped(self_collision, max_strain=None, n=16, frames=45):
+def _cotton_dropped(self_collision, max_strain=None, n=16, frames=45, substeps="auto"):
     """Issue 20's (2) at 16^2: cotton, 1 m, unpinned, dropped onto a sphere and the floor, implicit, drag 1. The
     largest structural strain at any frame (numpy, from positions) and the most crossing pairs at every fifth."""
     cloth = cw.Cloth(name="sheet", resolution=(n, n), size=(1.0, 1.0), center=(0.0, 1.1, 0.0), orientation="xz",
                      material="cotton", pin="none", thickness=0.01, max_strain=max_strain)  # fmt: skip
     scene = cw.Scene(
-        simulation=cw.Simulation(fps=60.0, integrator="implicit", drag=1.0, self_collision=self_collision),
+        simulation=cw.Simulation(
+            fps=60.0, integrator="implicit", drag=1.0, self_collision=self_collision, substeps=substeps
+        ),
         cloths=[cloth],
         spheres=[cw.Sphere(center=(0.0, 0.45, 0.1), radius=0.3, friction=0.4)],
         planes=[cw.Plane(friction=0.6)],
@@ -307,3 +309,12 @@ def test_implicit_self_collision_and_max_strain_inside_the_solve():
     assert limited <= 0.0105, limited
     assert crossed_off > 0 and crossed_on == 0 and crossed_limited == 0, (crossed_off, crossed_on, crossed_limited)
     assert off > 1e-3  # the cloth is loaded: a strain to compare
+
+
+def test_implicit_self_collision_at_one_substep_a_frame():
+    """The same drop at one substep a frame (2 m/s onto the sphere, 35 mm a substep): self-collision still does not
+    stretch the cloth at the impact, within 1.5x of the run without it (measured 0.18% against 0.19%; 9.6% when the
+    bounds' common motion was the inertial targets', which fall on through the sphere)."""
+    off, _ = _cotton_dropped(False, frames=25, substeps=1)
+    on, crossed = _cotton_dropped(True, frames=25, substeps=1)
+    assert on <= 1.5 * off and crossed == 0, (on, off, crossed)
