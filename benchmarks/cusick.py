@@ -5,6 +5,7 @@
                                 [--out DIR [--name NAME]] [--usd DIR] [--cross] [--imperfection MM --seeds 0,1,2]
                                 [--damping S] [--gravity-ramp S]
                                 [--implicit-substeps N] [--iterations N] [--tolerance T]   # diagnosis only
+                                [--scheme euler|bdf2]   # the implicit integrator's scheme (default: its own)
 
 A circular specimen of 30 cm diameter is clamped between two discs of 18 cm diameter and drapes under its own
 weight; the test measures the area ``A_s`` of its shadow cast vertically and reports the drape coefficient
@@ -457,6 +458,7 @@ def main(argv=None) -> int:
     p.add_argument("--implicit-substeps", type=int, help="diagnosis: the implicit integrator's substeps (not auto)")
     p.add_argument("--iterations", type=int, help="diagnosis: the implicit integrator's sweep cap")
     p.add_argument("--tolerance", type=float, help="diagnosis: the implicit integrator's tolerance")
+    p.add_argument("--scheme", choices=("euler", "bdf2"), help="the implicit integrator's scheme (default: its own)")
     p.add_argument(
         "--imperfection",
         type=float,
@@ -490,7 +492,8 @@ def main(argv=None) -> int:
 
     records, shapes = [], {}
     path = os.path.join(args.out, f"{args.name}.jsonl") if args.out else None
-    implicit = {"substeps": args.implicit_substeps, "iterations": args.iterations, "tolerance": args.tolerance}
+    implicit = {"substeps": args.implicit_substeps, "iterations": args.iterations, "tolerance": args.tolerance,
+                "scheme": args.scheme}  # fmt: skip
     implicit = {k: v for k, v in implicit.items() if v is not None}
     common = dict(
         device=args.device,
