@@ -69,6 +69,7 @@ def no_simulator(monkeypatch):
         ("verlet", 40, {}),
         ("implicit", "auto", {}),
         ("implicit", 3, {"iterations": 30, "tolerance": 0.01}),
+        ("implicit", "auto", {"scheme": "bdf2"}),
     ],
 )
 def test_batch_substeps_are_the_whole_batch_simulators(no_simulator, integrator, substeps, simulation):

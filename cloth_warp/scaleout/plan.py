@@ -106,4 +106,4 @@ def solver_report(model, control, frame_dt: float, simulation):
         return analyze(model, frame_dt, control=control)
     iterations = DEFAULT_ITERATIONS if simulation.iterations is None else int(simulation.iterations)
     tolerance = DEFAULT_TOLERANCE if simulation.tolerance is None else float(simulation.tolerance)
-    return implicit_report(model, control, frame_dt, iterations, tolerance)
+    return implicit_report(model, control, frame_dt, iterations, tolerance, scheme=simulation.scheme)
