@@ -248,12 +248,13 @@ class SelfContacts:
 
 
 @wp.func
-def pair_stiffness(params: Params, idx: wp.vec4i, dt: float):
-    """A pair's penalty stiffness: ``SELF_CONTACT_STIFFNESS`` per ``m / h^2`` of its lightest free member (one value
-    for the pair, however its members see it)."""
+def pair_stiffness(params: Params, idx: wp.vec4i, dt: float, weight: float):
+    """A pair's penalty stiffness: ``SELF_CONTACT_STIFFNESS`` per ``weight m / h^2`` of its lightest free member, the
+    inertia term's coefficient (``weight`` 1 for backward Euler, 2 for BDF2: the same share of it either way; one
+    value for the pair, however its members see it)."""
     w = wp.max(wp.max(params.inv_mass[idx[0]], params.inv_mass[idx[1]]),
                wp.max(params.inv_mass[idx[2]], params.inv_mass[idx[3]]))  # fmt: skip
-    return SELF_CONTACT_STIFFNESS / (wp.max(w, 1.0e-30) * dt * dt)
+    return SELF_CONTACT_STIFFNESS * weight / (wp.max(w, 1.0e-30) * dt * dt)
 
 
 @wp.func
@@ -276,7 +277,7 @@ def pair_slip(idx: wp.vec4i, weights: wp.vec4, u: wp.array[wp.vec3]):
 
 @wp.func
 def self_contact_blocks(sc: SelfContacts, params: Params, x: wp.array[wp.vec3], u: wp.array[wp.vec3], dt: float,
-                        i: int):  # fmt: skip
+                        weight: float, i: int):  # fmt: skip
     """The penalty ``k/2 (h - d)^2`` of every listed pair of vertex ``i`` closer than its thickness ``h`` and its
     friction (IPC's, lagged as the colliders', on the slip of the vertices' displacements ``u`` from the substep's
     start): gradient and Hessian wrt the vertex."""
@@ -290,7 +291,7 @@ def self_contact_blocks(sc: SelfContacts, params: Params, x: wp.array[wp.vec3], 
         h = max4(r[idx[0]], r[idx[1]], r[idx[2]], r[idx[3]])
         which = member_of(idx, i)
         if d < h and wp.length_sq(n) > 0.0 and which >= 0:
-            kc = pair_stiffness(params, idx, dt)
+            kc = pair_stiffness(params, idx, dt, weight)
             cv = weights[which]
             f = kc * (h - d)
             g -= n * (f * cv)
@@ -304,7 +305,7 @@ def self_contact_blocks(sc: SelfContacts, params: Params, x: wp.array[wp.vec3], 
 
 @wp.func
 def pair_change(sc: SelfContacts, params: Params, x: wp.array[wp.vec3], u: wp.array[wp.vec3], dt: float,
-                idx: wp.vec4i, is_vt: int, move: mat43):  # fmt: skip
+                weight: float, idx: wp.vec4i, is_vt: int, move: mat43):  # fmt: skip
     """The change of a self-contact pair's penalty and friction (normal force and normal lagged) when its members
     move by the rows of ``move`` (member ``k`` by row ``k``)."""
     r = params.radius
@@ -319,7 +320,7 @@ def pair_change(sc: SelfContacts, params: Params, x: wp.array[wp.vec3], u: wp.ar
     d0, n, weights = pair_geometry_of(p0, p1, p2, p3, is_vt)
     d1, _n1, _w1 = pair_geometry_of(p0 + m0, p1 + m1, p2 + m2, p3 + m3, is_vt)
     h = max4(r[idx[0]], r[idx[1]], r[idx[2]], r[idx[3]])
-    kc = pair_stiffness(params, idx, dt)
+    kc = pair_stiffness(params, idx, dt, weight)
     e0 = wp.max(h - d0, 0.0)
     e1 = wp.max(h - d1, 0.0)
     change = 0.5 * kc * (e1 - e0) * (e1 + e0)
@@ -336,7 +337,7 @@ def pair_change(sc: SelfContacts, params: Params, x: wp.array[wp.vec3], u: wp.ar
 
 @wp.func
 def self_contact_change(sc: SelfContacts, params: Params, x: wp.array[wp.vec3], u: wp.array[wp.vec3], dt: float,
-                        i: int, step: wp.vec3):  # fmt: skip
+                        weight: float, i: int, step: wp.vec3):  # fmt: skip
     """The change of the terms of :func:`self_contact_blocks` when vertex ``i`` moves by ``step``."""
     change = float(0.0)  # noqa: UP018 - a Warp variable the loop changes, not a constant
     for k in range(sc.pairs.count[i]):
@@ -345,5 +346,5 @@ def self_contact_change(sc: SelfContacts, params: Params, x: wp.array[wp.vec3], 
         if which >= 0:
             move = mat43(0.0)  # only member ``which`` (vertex i) moves
             move[which] = step
-            change += pair_change(sc, params, x, u, dt, idx, is_vt, move)
+            change += pair_change(sc, params, x, u, dt, weight, idx, is_vt, move)
     return change

@@ -72,7 +72,7 @@ def local_change(
             change += limit_change(xi - pin, step, m.limits.tether_rest[k], m.limits.tether_limit[k], lam,
                                    LIMIT_STIFFNESS * m_h2)  # fmt: skip
     if m.sc.enabled != 0:
-        change += self_contact_change(m.sc, c.params, s.x, s.u, s.dt, i, step)
+        change += self_contact_change(m.sc, c.params, s.x, s.u, s.dt, inertia_weight(s), i, step)
     return change
 
 
@@ -122,7 +122,7 @@ def vertex_system(m: Sweeps, c: ControlIn, s: Substep, world: int, local: int, m
         g += gl
         hess += hl
     if m.sc.enabled != 0:
-        gp, hp = self_contact_blocks(m.sc, c.params, s.x, s.u, s.dt, i)
+        gp, hp = self_contact_blocks(m.sc, c.params, s.x, s.u, s.dt, inertia_weight(s), i)
         g += gp
         hess += hp
     if m.air.enabled != 0:

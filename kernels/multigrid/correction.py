@@ -283,7 +283,7 @@ def owned_pairs_change(h: Hierarchy, m: Sweeps, c: ControlIn, s: Substep, world:
             for q in range(k0, k1):
                 t = step_fraction(q)
                 move = wp.matrix_from_rows(e0 * t, e1 * t, e2 * t, e3 * t)
-                change = pair_change(m.sc, c.params, s.x, s.u, s.dt, idx, is_vt, move)
+                change = pair_change(m.sc, c.params, s.x, s.u, s.dt, inertia_weight(s), idx, is_vt, move)
                 add_change(h, world, q, change)
     return 0
 

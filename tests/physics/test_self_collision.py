@@ -37,16 +37,18 @@ COMPARED_FRAMES = 20
 EXPLICIT_TOLERANCE = 0.2 * THICKNESS
 # The implicit integrator's substeps (4 a frame) move the layers about a thickness each, more than the response
 # restores in a substep; the bound keeps a listed pair at least FLOOR (a quarter) of its thickness apart
-# (measured: 1.49 mm at worst, against the bound's 1.25 mm).
+# (measured: 1.85 mm at worst with backward Euler, 2.47 mm with BDF2, against the bound's 1.25 mm).
 IMPLICIT_TOLERANCE = (1.0 - FLOOR) * THICKNESS
 
 
-def _scene(name, on, integrator="verlet"):
+def _scene(name, on, integrator="verlet", scheme="euler"):
     substeps = IMPLICIT_SUBSTEPS if integrator == "implicit" else "auto"
     scenes = crossings.scenes(
         FRAMES, resolution=RESOLUTION, self_collision=on, integrator=integrator, substeps=substeps
     )
-    return scenes[name]
+    scene = scenes[name]
+    scene.simulation.scheme = scheme
+    return scene
 
 
 def _triangles(model):
@@ -62,10 +64,10 @@ def _crossings(x, cloths) -> int:
 
 
 @functools.cache
-def _run(name, on, integrator="verlet", device="cpu"):
+def _run(name, on, integrator="verlet", device="cpu", scheme="euler"):
     """Crossing pairs and least layer separation at every output frame (frame 0, the initial state, to FRAMES), the
     positions after COMPARED_FRAMES frames (a copy), and the lowest height of a particle at an output frame [m]."""
-    sim = cw.Simulator.from_scene(_scene(name, on, integrator), device=device)
+    sim = cw.Simulator.from_scene(_scene(name, on, integrator, scheme), device=device)
     cloths = _triangles(sim.model)
     separation = proximity.Separation(np.concatenate(cloths), sim.model.initial_q, THICKNESS, cutoff=2 * THICKNESS)
     counts, gaps, lowest, compared = [], [], np.inf, None
@@ -104,9 +106,12 @@ def test_implicit_fold_crosses_without_self_collision(device):
     assert off.max() > 0
 
 
-@pytest.mark.parametrize("name", ["fold", "sphere"])
-def test_implicit_integrator_no_crossings(name, device):
-    counts, gaps, *_ = _run(name, True, "implicit", device)
+@pytest.mark.parametrize("name, scheme", [("fold", "euler"), ("sphere", "euler"), ("fold", "bdf2")])
+def test_implicit_integrator_no_crossings(name, scheme, device):
+    """No crossings and the layers kept apart (within ``IMPLICIT_TOLERANCE`` of the thickness), with either scheme
+    in the fold (BDF2's layers ended 0.30 mm apart while its self-contact penalty was a share of backward Euler's
+    inertia term, half of its own; measured 2.47 mm since, backward Euler 1.85)."""
+    counts, gaps, *_ = _run(name, True, "implicit", device, scheme)
     assert counts.max() == 0, f"crossing pairs at frames {np.flatnonzero(counts).tolist()}"
     assert gaps.min() >= THICKNESS - IMPLICIT_TOLERANCE, f"layers {gaps.min() * 1e3:.2f} mm apart"
 
