@@ -326,7 +326,9 @@ def test_an_interrupted_sharded_run_keeps_every_shards_frames(tmp_path, sig, sta
 
     code, err = interrupt_sharded_run(tmp_path, "run.usda", sig, group)
     assert code == status, err
-    (line,) = err.strip().splitlines()
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err  # one line; if not, what else was said
+    (line,) = lines
     what = "interrupted" if sig == "SIGINT" else r"terminated \(SIGTERM\)"
     kept = re.fullmatch(rf"cloth-warp: error: {what}; kept in run\.usda: (.*)", line)
     assert kept, line
