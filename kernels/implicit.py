@@ -70,7 +70,7 @@ from .implicit_types import (
     moved_to,
 )
 from .params import Params
-from .self_collide import planar_bounded
+from .self_collide import ball_bounded, planar_bounded
 from .vertex_energy import local_change, vertex_system
 
 # Loops over constants stay loops (Warp unrolls those up to 16 by default): the line search and the multigrid
@@ -213,31 +213,43 @@ def vbd_vertex(m: Sweeps, c: ControlIn, s: Substep, world: int, local: int):
         # The residual: the full Newton step as far as the contacts and the bounds let the vertex go (a vertex held at
         # a collider or at a self-contact pair's plane has converged when its step points past it; one held by the
         # ball of the detection's reach has not: the next round's detection moves the ball).
-        full = feasible_step(c.colliders, m.sc, c.params, world, i, s.alpha, touching, xi, newton, 0)
+        _held, full = feasible_steps(c.colliders, m.sc, c.params, world, i, s.alpha, touching, xi, newton)
         wp.atomic_max(m.solve.residual, world, wp.length(full) / m.solve.spacing[local])
     elif m.sc.enabled != 0:
         # Not moved: held, or no descent along the step. What the ball alone held back is still to go.
-        free = feasible_step(c.colliders, m.sc, c.params, world, i, s.alpha, touching, xi, newton, 0)
-        held = feasible_step(c.colliders, m.sc, c.params, world, i, s.alpha, touching, xi, newton)
+        held, free = feasible_steps(c.colliders, m.sc, c.params, world, i, s.alpha, touching, xi, newton)
         wp.atomic_max(m.solve.residual, world, wp.length(free - held) / m.solve.spacing[local])
     wp.atomic_max(m.solve.motion, world, wp.length(s.u[i]) / m.solve.spacing[local])
     return 0
 
 
 @wp.func(inline=True)
-def feasible_step(colliders: Colliders, sc: SelfContacts, params: Params, world: int, i: int, alpha: float,
-                  touching: int, xi: wp.vec3, step: wp.vec3, ball: int = 1):  # fmt: skip
-    """``step`` of vertex ``i`` from ``xi`` as it may be taken: into a contact band from outside only half way in (the
-    free vertex's model overshoots), and within its self-contact bounds (``ball = 0``: but for the ball of the
-    detection's reach, :func:`planar_bounded`)."""
+def feasible_steps(colliders: Colliders, sc: SelfContacts, params: Params, world: int, i: int, alpha: float,
+                   touching: int, xi: wp.vec3, step: wp.vec3):  # fmt: skip
+    """``(held, free)``: ``step`` of vertex ``i`` from ``xi`` as it may be taken, into a contact band from outside
+    only half way in (the free vertex's model overshoots) and within its self-contact bounds; and the same but for the
+    ball of the detection's reach (:func:`planar_bounded`, :func:`ball_bounded`), from one collider query and one pass
+    over the pairs."""
     if collider_count(colliders, world) > 0 and touching == 0:
         r = params.radius[i]
         p = xi + step
         step = moved_to(xi, step, p, project_out_particle(colliders, i, p, r + 0.5 * contact_band(r), world, alpha))
+    held = step
+    free = step
     if sc.enabled != 0:
         p = xi + step
-        step = moved_to(xi, step, p, planar_bounded(sc.topo, sc.lists, sc.pairs, params, sc.gamma, i, p, ball))
-    return step
+        planar = planar_bounded(sc.topo, sc.lists, sc.pairs, params, sc.gamma, i, p, 0)
+        free = moved_to(xi, step, p, planar)
+        held = moved_to(xi, step, p, ball_bounded(sc.lists, params, sc.gamma, i, planar))
+    return held, free
+
+
+@wp.func(inline=True)
+def feasible_step(colliders: Colliders, sc: SelfContacts, params: Params, world: int, i: int, alpha: float,
+                  touching: int, xi: wp.vec3, step: wp.vec3):  # fmt: skip
+    """``step`` of vertex ``i`` from ``xi`` as it may be taken (:func:`feasible_steps`' first)."""
+    held, _free = feasible_steps(colliders, sc, params, world, i, alpha, touching, xi, step)
+    return held
 
 
 @wp.func(inline=True)

@@ -92,7 +92,7 @@ class ImplicitReport:
     """``g / L`` [1/s^2] of the cloth's swing (0: no gravity)."""
     swing_length: float = 0.0
     """``L`` [m]: the cloth's largest extent, or its reach from its pins where that is shorter."""
-    scheme: str = "euler"
+    scheme: str = DEFAULT_SCHEME
     """``"euler"`` or ``"bdf2"``: the substeps are chosen by backward Euler's damping for both (BDF2 damps the swing far
     less at that step; what a fall's folds need is more than the swing shows, ``benchmarks/README.md``)."""
 
