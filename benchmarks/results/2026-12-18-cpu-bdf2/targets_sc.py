@@ -19,5 +19,5 @@ off1, _ = T._cotton_dropped(False, frames=25, substeps=1)
 on1, c1 = T._cotton_dropped(True, frames=25, substeps=1)
 print(f"at one substep: off {off1*100:.2f}% on {on1*100:.2f}% crossings {c1}", flush=True)
 for name in ("fold", "sphere"):
-    counts, gaps, *_ = T._run(name, True, "implicit", "cpu")
+    counts, gaps, *_ = T._run(name, True, "implicit", "cpu", "bdf2")  # the tests' _scene sets the scheme itself
     print(f"{name}: crossings {counts.max()}, least gap {gaps.min()*1e3:.2f} mm (thickness {T.THICKNESS*1e3:g} mm, bound {1e3*(T.THICKNESS - T.IMPLICIT_TOLERANCE):.2f})", flush=True)
